@@ -1,0 +1,25 @@
+# Both targets build .venv on a fresh machine, and rebuild it when pyproject.toml is newer.
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed
+BIN := $(VENV)/bin
+
+.PHONY: bench test check lint clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[backends,dev]'
+	touch $(STAMP)
+
+bench: $(STAMP)
+	$(BIN)/dualnet-bench problems
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check bench solvers tests
+
+clean:
+	rm -rf $(VENV)

@@ -1,0 +1,82 @@
+"""The solver registry: `available()`, `make(name, preset)`.
+
+Each backend lives in one small module; its import is guarded, so a missing optional backend is
+skipped with a reason instead of breaking the suite. Adding a solver is one module plus one line
+in `_MODULES`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from typing import Any
+
+from solvers.base import PRESETS, Result, Solver, Tolerance, get_preset
+
+__all__ = ["PRESETS", "Result", "Solver", "Tolerance", "available", "get_preset", "make",
+           "register", "unavailable"]
+
+#: Modules whose import registers solvers (each calls `register` at import time).
+_MODULES = (
+    "solvers.exact",
+    "solvers.pinv",
+    "solvers.dualnet",
+    "solvers.osqp_",
+    "solvers.proxsuite_",
+    "solvers.clarabel_",
+    "solvers.cvxpy_",
+    "solvers.qpsolvers_",
+)
+
+_FACTORIES: dict[str, Callable[..., Solver]] = {}
+_MISSING: dict[str, str] = {}
+_loaded = False
+
+
+def register(name: str, factory: Callable[..., Solver]) -> None:
+    """Add a solver under `name`; `factory(preset=..., **options)` makes one."""
+    _FACTORIES[name] = factory
+
+
+def unregister(name: str) -> None:
+    """Remove a solver (used by tests that register test-only solvers)."""
+    _FACTORIES.pop(name, None)
+
+
+def _load() -> None:
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for module in _MODULES:
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:  # an optional backend is not installed
+            if (exc.name or "").startswith("solvers"):
+                raise  # our own module is broken: that is a bug, not a missing backend
+            _MISSING[module.removeprefix("solvers.").rstrip("_")] = str(exc)
+
+
+def available() -> list[str]:
+    """Names of the solvers whose backends import, in registration order."""
+    _load()
+    return list(_FACTORIES)
+
+
+def unavailable() -> dict[str, str]:
+    """Backends that could not be imported, with the reason."""
+    _load()
+    return dict(_MISSING)
+
+
+def make(name: str, preset: str | Tolerance = "mid", **options: Any) -> Solver:
+    """Make the solver `name` at a tolerance preset; options go to the backend as given."""
+    _load()
+    get_preset(preset)  # a bad preset is reported before a bad name is looked for
+    try:
+        factory = _FACTORIES[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown solver {name!r}; available: {', '.join(_FACTORIES) or 'none'}."
+        ) from None
+    return factory(preset=preset, **options)

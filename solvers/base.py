@@ -1,0 +1,117 @@
+"""The interface every solver implements: a `Solver` made once, a `Result` per solve.
+
+Sign convention of the duals (qpsolvers' `Solution`, and the paper's KKT system (6)):
+
+    x + A^T y + z_box = 0,     i.e.  theta_dot_i = -J_i^T lambda_i - mu_i      (eq. 6a)
+
+so y stacks the lambda_i (k n,) and z_box the mu_i (sum m_i,), z_box > 0 at an upper bound.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from bench.problem import CoopQP
+
+#: Statuses a Result may carry.
+STATUSES = ("optimal", "infeasible", "max_iter", "time_limit", "error")
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """A named accuracy preset (qpbenchmark's `low`, `mid`, `high`): absolute, relative 0."""
+
+    name: str
+    eps_abs: float
+    eps_rel: float = 0.0
+
+
+PRESETS: dict[str, Tolerance] = {
+    "low": Tolerance("low", 1e-3),
+    "mid": Tolerance("mid", 1e-6),
+    "high": Tolerance("high", 1e-9),
+}
+
+
+def get_preset(name: str | Tolerance) -> Tolerance:
+    """Look up a preset by name, with an error that lists the accepted ones."""
+    if isinstance(name, Tolerance):
+        return name
+    try:
+        return PRESETS[name]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}."
+        ) from None
+
+
+@dataclass
+class Result:
+    """What one solve returns. Metrics are recomputed from `x`, never trusted from `status`."""
+
+    x: np.ndarray | None
+    found: bool
+    status: str
+    y: np.ndarray | None = None
+    z_box: np.ndarray | None = None
+    iterations: int = 0
+    build_time: float = 0.0
+    solve_time: float = 0.0
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"status {self.status!r} is not one of {STATUSES}.")
+
+    @property
+    def runtime(self) -> float:
+        """build_time + solve_time, seconds."""
+        return self.build_time + self.solve_time
+
+    @classmethod
+    def failure(cls, status: str, reason: str, **kw: Any) -> Result:
+        """A failed solve with its reason in extras["reason"]."""
+        extras = kw.pop("extras", {})
+        extras.setdefault("reason", reason)
+        return cls(x=None, found=False, status=status, extras=extras, **kw)
+
+
+class Solver(ABC):
+    """A solver is made once and solves many problems; set-up work is reused between solves.
+
+    Subclasses set `name`, translate the preset into their backend's options in
+    `__init__`, and implement `solve`. Options given by hand override the preset's.
+    """
+
+    name: ClassVar[str] = "?"
+
+    def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:
+        self.tolerance = get_preset(preset)
+        self.options: dict[str, Any] = dict(options)
+
+    @abstractmethod
+    def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
+        """Solve one CoopQP, optionally warm-started from a previous Result."""
+
+    def versions(self) -> dict[str, str]:
+        """Backend name -> version, stored with benchmark results."""
+        return {}
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(preset={self.tolerance.name!r})"
+
+
+class Timer:
+    """perf_counter stopwatch: `with Timer() as t: ...; t.elapsed`."""
+
+    def __enter__(self) -> Timer:
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.elapsed = time.perf_counter() - self._t0
