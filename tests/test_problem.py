@@ -1,0 +1,82 @@
+"""CoopQP (eq. 5): stacking, modules, Remark 1 bounds, and the refusal of bad input."""
+
+import re
+
+import numpy as np
+import pytest
+import qpsolvers
+
+from bench.problem import CoopQP, joint_limited_bounds, speed_bounds
+
+
+def _team(ms=(6, 7), n=3, seed=0):
+    rng = np.random.default_rng(seed)
+    jacs = [rng.standard_normal((n, m)) for m in ms]
+    lower = [np.full(m, -1.0) for m in ms]
+    upper = [np.full(m, 1.0) for m in ms]
+    return CoopQP(jacs, rng.standard_normal(n) * 0.1, lower, upper)
+
+
+def test_stacked_problem_is_eq5():
+    qp = _team()
+    prob = qp.stacked()
+    assert prob.P.shape == (13, 13) and np.allclose(prob.P, np.eye(13))
+    assert np.allclose(prob.A[:3, :6], qp.jacobians[0]) and np.allclose(prob.A[3:, 6:],
+                                                                          qp.jacobians[1])
+    assert np.allclose(prob.A[:3, 6:], 0) and np.allclose(prob.A[3:, :6], 0)
+    assert np.allclose(prob.b, np.concatenate([qp.v_d, qp.v_d]))
+    sparse = qp.stacked(sparse=True)
+    assert np.allclose(sparse.A.toarray(), prob.A)
+
+
+def test_stacked_solution_splits_into_module_solutions():
+    qp = _team()
+    x = qpsolvers.solve_problem(qp.stacked(), solver="clarabel").x
+    for module, xi in zip(qp.modules(), qp.split(x), strict=True):
+        xm = qpsolvers.solve_problem(module.stacked(), solver="clarabel").x
+        assert np.allclose(xi, xm, atol=1e-7)  # Remark 2: the problem separates by arm
+    assert qp.objective(x) == pytest.approx(0.5 * x @ x)
+    assert np.max(qp.equality_residuals(x)) < 1e-7
+
+
+def test_remark1_tightens_bounds():
+    lo, hi = speed_bounds(3, 1.0)
+    theta = np.array([0.0, 0.95, -0.99])
+    lo2, hi2 = joint_limited_bounds(lo, hi, theta, -np.ones(3), np.ones(3), c0=2.0)
+    assert np.allclose(hi2, [1.0, 0.1, 1.0])
+    assert np.allclose(lo2, [-1.0, -1.0, -0.02])
+    # outside the limits the interval pulls the joint back and stays ordered
+    lo3, hi3 = joint_limited_bounds(lo, hi, np.array([1.5, 0, 0]), -np.ones(3), np.ones(3))
+    assert lo3[0] <= hi3[0] <= 0
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda a: a.update(jacobians=[]), "k >= 1"),
+        (lambda a: a.update(v_d=np.array([0.0, np.nan, 0.0])), "NaN or inf"),
+        (lambda a: a.update(v_d=np.zeros(2)), "rows"),
+        (lambda a: a.update(jacobians=[np.ones((3, 2))], lower=[-np.ones(2)],
+                            upper=[np.ones(2)]), "m = 2 joints < n = 3"),
+        (lambda a: a.update(lower=[np.ones(6)], upper=[-np.ones(6)]), "lower[0] > upper[0]"),
+        (lambda a: a.update(lower=[-np.ones(5)]), "expected (6,)"),
+        (lambda a: a.update(lower=-np.ones(6)), "nothing is broadcast"),
+        (lambda a: a.update(upper=[np.ones(6), np.ones(6)]), "k = 1"),
+        (lambda a: a.update(jacobians=[np.full((3, 6), np.inf)]), "NaN or inf"),
+    ],
+)
+def test_bad_input_is_a_clear_value_error(mutate, message):
+    args = dict(jacobians=[np.ones((3, 6))], v_d=np.zeros(3), lower=[-np.ones(6)],
+                upper=[np.ones(6)])
+    mutate(args)
+    with pytest.raises(ValueError, match=re.escape(message)):
+        CoopQP(**args)
+
+
+def test_arrays_are_read_only_copies():
+    J = np.ones((3, 6))
+    qp = CoopQP([J], np.zeros(3), [-np.ones(6)], [np.ones(6)])
+    J[0, 0] = 5.0
+    assert qp.jacobians[0][0, 0] == 1.0
+    with pytest.raises(ValueError):
+        qp.v_d[0] = 1.0
