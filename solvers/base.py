@@ -115,3 +115,24 @@ class Timer:
 
     def __exit__(self, *exc: object) -> None:
         self.elapsed = time.perf_counter() - self._t0
+
+
+def backend_tolerance(backend: str, tol: Tolerance) -> dict[str, Any]:
+    """A preset as the backend's own options (qpbenchmark's `set_eps_abs` / `set_eps_rel`).
+
+    `backend` is the qpsolvers name (osqp, proxqp, clarabel, piqp, scs, daqp, highs, ...);
+    a backend without tolerance options (quadprog: an exact active-set method) gets {}.
+    ProxQP and PIQP also check the duality gap, as the presets ask.
+    """
+    a, r = tol.eps_abs, tol.eps_rel
+    table: dict[str, dict[str, Any]] = {
+        "clarabel": {"tol_feas": a, "tol_gap_abs": a, "tol_gap_rel": r},
+        "daqp": {"primal_tol": a, "dual_tol": a},
+        "highs": {"primal_feasibility_tolerance": a, "dual_feasibility_tolerance": a},
+        "osqp": {"eps_abs": a, "eps_rel": r},
+        "piqp": {"eps_abs": a, "eps_rel": r, "eps_duality_gap_abs": a, "eps_duality_gap_rel": r},
+        "proxqp": {"eps_abs": a, "eps_rel": r, "check_duality_gap": True,
+                   "eps_duality_gap_abs": a, "eps_duality_gap_rel": r},
+        "scs": {"eps_abs": a, "eps_rel": r},
+    }
+    return dict(table.get(backend, {}))
