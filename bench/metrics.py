@@ -1,0 +1,201 @@
+"""Accuracy metrics of one solve, the success rule, and shifted geometric means.
+
+Everything here is computed from the returned x (and its duals, where the solver gives them),
+never from the solver's status. The three optimality conditions of QP (5) use qpsolvers'
+definitions (`qpsolvers.Solution.primal_residual`, `dual_residual`, `duality_gap`) on
+`CoopQP.stacked()`, whose KKT system is the paper's (6):
+
+    x + A^T y + z_box = 0                      (6a, stationarity: dual residual)
+    A x = b,  lb <= x <= ub                    (6b and the bounds: primal residual)
+    complementarity of z_box with the bounds   (6c: duality gap)
+
+Solvers that return no duals (or duals of the wrong size) get least-squares duals recovered
+from x (`recover_duals`): the best multipliers x admits, so a correct x without duals is not
+failed for a missing certificate, and a wrong x still shows a large dual residual. The column
+`duals` says which ("solver" or "recovered").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import qpsolvers
+from scipy.optimize import lsq_linear
+
+from bench.problem import CoopQP
+from solvers.base import Result, Tolerance, get_preset
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Accuracy of one answer x of QP (5). inf where there is no usable x; NaN where a
+    quantity is undefined (no reference solution for an infeasible problem)."""
+
+    primal_residual: float
+    dual_residual: float
+    duality_gap: float
+    optimality_gap: float
+    x_error: float
+    bound_violation: float
+    duals: str  # "solver", "recovered" or "none" (no usable x)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+NO_ANSWER = Metrics(math.inf, math.inf, math.inf, math.inf, math.inf, math.inf, "none")
+
+
+def usable_x(qp: CoopQP, x: np.ndarray | None) -> np.ndarray | None:
+    """x as a float vector if it has the right size and is finite, else None (garbage)."""
+    if x is None:
+        return None
+    arr = np.asarray(x, dtype=float)
+    if arr.shape != (qp.size,) or not np.all(np.isfinite(arr)):
+        return None
+    return arr
+
+
+def _recover_module(J: np.ndarray, x: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Duals of one arm: min |x + J^T lam + mu|_2 with mu_j = 0 off the bounds, mu_j >= 0 at an
+    upper bound, mu_j <= 0 at a lower one (signs of eq. 6c), solved by bounded least squares."""
+    n, m = J.shape
+    at_hi = x >= hi - tol
+    at_lo = x <= lo + tol
+    active = np.flatnonzero(at_hi | at_lo)
+    # columns: lam (free), then one mu per active joint (unit column e_j)
+    M = np.hstack([J.T, np.eye(m)[:, active]])
+    low = np.concatenate([np.full(n, -np.inf),
+                          np.where(at_hi[active] & ~at_lo[active], 0.0, -np.inf)])
+    high = np.concatenate([np.full(n, np.inf),
+                           np.where(at_lo[active] & ~at_hi[active], 0.0, np.inf)])
+    sol = lsq_linear(M, -x, bounds=(low, high), method="bvls")
+    mu = np.zeros(m)
+    mu[active] = sol.x[n:]
+    return sol.x[:n], mu
+
+
+def recover_duals(qp: CoopQP, x: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares duals (y, z_box) for x, arm by arm (the problem separates, Remark 2).
+
+    A joint within `tol` of a bound counts as active there and may carry a multiplier of the
+    sign eq. (6c) allows; the others carry none. Returns stacked (lambda_i) and (mu_i).
+    """
+    lams, mus = [], []
+    for J, xi, lo, hi in zip(qp.jacobians, qp.split(x), qp.lower, qp.upper, strict=True):
+        lam, mu = _recover_module(J, xi, lo, hi, tol)
+        lams.append(lam)
+        mus.append(mu)
+    return np.concatenate(lams), np.concatenate(mus)
+
+
+def _solver_duals(qp: CoopQP, result: Result) -> tuple[np.ndarray, np.ndarray] | None:
+    """The solver's own (y, z_box) when both are present, finite and of the right size."""
+    if result.y is None or result.z_box is None:
+        return None
+    y = np.asarray(result.y, dtype=float)
+    z = np.asarray(result.z_box, dtype=float)
+    if y.shape != (qp.k * qp.n,) or z.shape != (qp.size,):
+        return None
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(z))):
+        return None
+    return y, z
+
+
+def kkt_residuals(qp: CoopQP, x: np.ndarray, y: np.ndarray, z_box: np.ndarray
+                  ) -> tuple[float, float, float]:
+    """(primal residual, dual residual, duality gap) of (x, y, z_box) by qpsolvers' formulas."""
+    sol = qpsolvers.Solution(qp.stacked())
+    sol.found = True  # judge the point itself, whatever the solver said
+    sol.x, sol.y, sol.z, sol.z_box = x, y, np.empty(0), z_box
+    return (float(sol.primal_residual()), float(sol.dual_residual()),
+            float(sol.duality_gap()))
+
+
+def evaluate(qp: CoopQP, result: Result, reference: np.ndarray | None,
+             preset: str | Tolerance) -> Metrics:
+    """All metrics of `result` on `qp` against the exact solution `reference` (None when the
+    problem is infeasible: optimality gap and x error are then NaN).
+
+    Optimality gap = (f(x) - f*) / max(1, |f*|) with f of eq. (5), signed (an infeasible x
+    can undercut f*); x error = |x - x*|_inf.
+    """
+    tol = get_preset(preset).eps_abs
+    x = usable_x(qp, result.x)
+    if x is None:
+        return NO_ANSWER
+    duals = _solver_duals(qp, result)
+    source = "solver"
+    if duals is None:
+        duals, source = recover_duals(qp, x, tol), "recovered"
+    primal, dual, gap = kkt_residuals(qp, x, *duals)
+    if reference is None:
+        opt_gap = x_err = math.nan
+    else:
+        f_star = qp.objective(reference)
+        opt_gap = (qp.objective(x) - f_star) / max(1.0, abs(f_star))
+        x_err = float(np.max(np.abs(x - reference)))
+    return Metrics(primal, dual, gap, float(opt_gap), x_err, qp.bound_violation(x), source)
+
+
+def is_success(found: bool, metrics: Metrics, preset: str | Tolerance,
+               feasible: bool = True) -> bool:
+    """qpbenchmark's rule: found, and primal residual, dual residual and duality gap all
+    <= the preset's eps_abs. On a problem known to be infeasible, success is found=False."""
+    if not feasible:
+        return not found
+    tol = get_preset(preset).eps_abs
+    return bool(found and metrics.primal_residual <= tol and metrics.dual_residual <= tol
+                and metrics.duality_gap <= tol)
+
+
+def found_disagrees(found: bool, metrics: Metrics, preset: str | Tolerance,
+                    feasible: bool = True) -> bool:
+    """True where the solver's own `found` contradicts the check of its returned point: it
+    claims a solution that fails the residual test, or gives up on a point that passes it
+    (on an infeasible problem: it claims a solution at all)."""
+    if not feasible:
+        return bool(found)
+    tol = get_preset(preset).eps_abs
+    passes = (metrics.primal_residual <= tol and metrics.dual_residual <= tol
+              and metrics.duality_gap <= tol)
+    return bool(found) != passes
+
+
+# --- aggregates -----------------------------------------------------------------------------
+def shifted_geometric_mean(values: Iterable[float], shift: float = 10.0) -> float:
+    """exp(mean(log(v + shift))) - shift (qpbenchmark's aggregate); inf if any value is inf."""
+    v = np.asarray(list(values), dtype=float)
+    if v.size == 0:
+        return math.nan
+    if np.any(np.isnan(v)):
+        raise ValueError("shifted_geometric_mean got NaN; replace missing values first.")
+    if np.any(v + shift <= 0):
+        raise ValueError(f"every value must exceed -shift = {-shift} for a shifted mean.")
+    if np.any(np.isinf(v)):
+        return math.inf
+    return float(np.exp(np.mean(np.log(v + shift))) - shift)
+
+
+def runtime_sgm(runtimes: Iterable[float], success: Iterable[bool], time_limit: float,
+                shift: float = 10.0) -> float:
+    """Shifted geometric mean of runtimes (shift 10, as qpbenchmark), where every unsuccessful
+    solve counts as the time limit."""
+    t = np.asarray(list(runtimes), dtype=float)
+    ok = np.asarray(list(success), dtype=bool)
+    if t.shape != ok.shape:
+        raise ValueError("runtimes and success flags must have the same length.")
+    return shifted_geometric_mean(np.where(ok & np.isfinite(t), t, time_limit), shift)
+
+
+def residual_gm(residuals: Iterable[float], tol: float, cap: float = 1e3) -> float:
+    """Geometric mean of residuals floored at the tolerance `tol` (any value below tol is as
+    good as tol, and a shift of 10 would swamp 1e-9). Missing or infinite residuals (no
+    answer) count as `cap`, so a solver that fails is not averaged out of the table."""
+    r = np.asarray(list(residuals), dtype=float)
+    r = np.where(np.isfinite(r), r, cap)
+    return shifted_geometric_mean(np.clip(r, tol, cap), shift=0.0)

@@ -1,0 +1,140 @@
+"""Metrics on hand-made one- and two-arm QPs whose answers are worked out by hand."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench import metrics
+from bench.problem import CoopQP
+from solvers.base import Result
+
+# One arm, n = 1, m = 2: J = [1 1], v_d = 1.  min 1/2|x|^2 s.t. x1 + x2 = 1.
+# Unbounded optimum x* = (0.5, 0.5); from (6a) x = -J^T lam: lam = -0.5; f* = 0.25.
+J = np.array([[1.0, 1.0]])
+
+
+def qp(upper=(1.0, 1.0), lower=(-1.0, -1.0), v_d=1.0) -> CoopQP:
+    return CoopQP((J,), np.array([v_d]), (np.array(lower),), (np.array(upper),))
+
+
+def answer(x, y=None, z=None, found=True) -> Result:
+    as_arr = lambda v: None if v is None else np.array(v, dtype=float)  # noqa: E731
+    return Result(x=as_arr(x), found=found, status="optimal" if found else "max_iter",
+                  y=as_arr(y), z_box=as_arr(z))
+
+
+def test_exact_answer_with_duals_has_zero_residuals():
+    m = metrics.evaluate(qp(), answer([0.5, 0.5], [-0.5], [0, 0]), np.array([0.5, 0.5]), "high")
+    assert m.duals == "solver"
+    assert m.primal_residual == m.dual_residual == m.duality_gap == 0.0
+    assert m.optimality_gap == 0.0 and m.x_error == 0.0 and m.bound_violation == 0.0
+    assert metrics.is_success(True, m, "high")
+    assert not metrics.found_disagrees(True, m, "high")
+
+
+def test_active_upper_bound_recovered_multiplier_has_the_hand_value():
+    # upper x1 <= 0.2: x* = (0.2, 0.8), lam = -0.8, mu1 = -x1 - lam = 0.6 > 0 (upper, eq. 6c)
+    y, z = metrics.recover_duals(qp(upper=(0.2, 1.0)), np.array([0.2, 0.8]), tol=1e-9)
+    np.testing.assert_allclose(y, [-0.8], atol=1e-12)
+    np.testing.assert_allclose(z, [0.6, 0.0], atol=1e-12)
+
+
+def test_missing_duals_are_recovered_and_a_correct_x_passes():
+    m = metrics.evaluate(qp(upper=(0.2, 1.0)), answer([0.2, 0.8]), np.array([0.2, 0.8]), "high")
+    assert m.duals == "recovered"
+    assert max(m.primal_residual, m.dual_residual, m.duality_gap) <= 1e-12
+    assert metrics.is_success(True, m, "high")
+
+
+def test_feasible_but_suboptimal_x_fails_on_the_dual_side():
+    # x = (0, 1) satisfies J x = v_d and the bounds, but is not stationary (no bound active)
+    m = metrics.evaluate(qp(), answer([0.0, 1.0]), np.array([0.5, 0.5]), "low")
+    assert m.primal_residual == 0.0
+    assert m.dual_residual == pytest.approx(0.5)  # best lam = -0.5 leaves (0.5, -0.5)
+    assert m.optimality_gap == pytest.approx(0.25)  # (0.5 - 0.25) / max(1, 0.25)
+    assert m.x_error == pytest.approx(0.5)
+    assert not metrics.is_success(True, m, "low")
+    assert metrics.found_disagrees(True, m, "low")
+
+
+def test_multiplier_of_the_wrong_sign_is_not_allowed():
+    # lower x1 >= 0.2, x = (0.2, 0.8): stationarity needs mu1 = +0.6, but a lower bound only
+    # admits mu1 <= 0 (6c), so no dual makes this x optimal (the optimum is (0.5, 0.5)).
+    m = metrics.evaluate(qp(lower=(0.2, -1.0)), answer([0.2, 0.8]), np.array([0.5, 0.5]), "low")
+    assert m.dual_residual > 0.1
+
+
+def test_wrong_solver_duals_give_the_qpsolvers_residuals():
+    # y off by 0.1: dual residual |x + J^T y| = 0.1, gap |x.x + b y| = |0.5 - 0.6| = 0.1
+    m = metrics.evaluate(qp(), answer([0.5, 0.5], [-0.6], [0, 0]), np.array([0.5, 0.5]), "low")
+    assert m.dual_residual == pytest.approx(0.1)
+    assert m.duality_gap == pytest.approx(0.1)
+    assert m.primal_residual == 0.0
+
+
+def test_bound_violation_and_primal_residual():
+    m = metrics.evaluate(qp(upper=(0.2, 1.0)), answer([0.5, 0.5]), np.array([0.2, 0.8]), "low")
+    assert m.bound_violation == pytest.approx(0.3)
+    assert m.primal_residual == pytest.approx(0.3)
+    assert m.x_error == pytest.approx(0.3)
+
+
+def test_two_arms_stack_and_separate():
+    two = CoopQP((J, 2 * J), np.array([1.0]), (np.full(2, -1.0),) * 2, (np.ones(2),) * 2)
+    x_star = np.array([0.5, 0.5, 0.25, 0.25])  # arm 2: 2(x1 + x2) = 1; x = -2 lam2: lam2 = -0.125
+    m = metrics.evaluate(two, answer(x_star), x_star, "high")
+    assert max(m.primal_residual, m.dual_residual, m.duality_gap) <= 1e-12
+    y, _ = metrics.recover_duals(two, x_star, 1e-9)
+    np.testing.assert_allclose(y, [-0.5, -0.125], atol=1e-12)
+
+
+@pytest.mark.parametrize("x", [None, [0.5], [np.nan, 0.5], [np.inf, 0.0]])
+def test_garbage_x_has_no_metrics(x):
+    m = metrics.evaluate(qp(), answer(x), np.array([0.5, 0.5]), "low")
+    assert m == metrics.NO_ANSWER
+    assert not metrics.is_success(True, m, "low")
+
+
+def test_duals_of_the_wrong_size_are_replaced_by_recovered_ones():
+    m = metrics.evaluate(qp(), answer([0.5, 0.5], [1.0, 2.0], [0.0]), np.array([0.5, 0.5]), "high")
+    assert m.duals == "recovered" and m.dual_residual <= 1e-12
+
+
+def test_infeasible_problem_success_means_not_found():
+    infeasible = qp(v_d=3.0)  # |x_i| <= 1 cannot reach x1 + x2 = 3
+    m = metrics.evaluate(infeasible, answer(None, found=False), None, "high")
+    assert metrics.is_success(False, m, "high", feasible=False)
+    assert not metrics.found_disagrees(False, m, "high", feasible=False)
+    claimed = metrics.evaluate(infeasible, answer([1.0, 1.0]), None, "high")
+    assert math.isnan(claimed.x_error) and math.isnan(claimed.optimality_gap)
+    assert claimed.primal_residual == pytest.approx(1.0)
+    assert not metrics.is_success(True, claimed, "high", feasible=False)
+    assert metrics.found_disagrees(True, claimed, "high", feasible=False)
+
+
+def test_solver_that_gives_up_on_a_good_point_disagrees():
+    m = metrics.evaluate(qp(), answer([0.5, 0.5], found=False), np.array([0.5, 0.5]), "mid")
+    assert not metrics.is_success(False, m, "mid")
+    assert metrics.found_disagrees(False, m, "mid")
+
+
+def test_shifted_geometric_mean_hand_values():
+    # exp(mean(log 10, log 40)) - 10 = sqrt(400) - 10 = 10
+    assert metrics.shifted_geometric_mean([0.0, 30.0]) == pytest.approx(10.0)
+    assert metrics.shifted_geometric_mean([5.0, 5.0], shift=0.0) == pytest.approx(5.0)
+    assert metrics.shifted_geometric_mean([1.0, math.inf]) == math.inf
+    with pytest.raises(ValueError, match="NaN"):
+        metrics.shifted_geometric_mean([1.0, math.nan])
+
+
+def test_failed_solve_counts_as_time_limit():
+    assert metrics.runtime_sgm([0.0, 1e-6], [True, False], time_limit=30.0) == pytest.approx(10.0)
+
+
+def test_residuals_are_floored_at_the_tolerance():
+    # 1e-15 counts as 1e-9: sqrt(1e-9 * 1e-3) = 1e-6
+    assert metrics.residual_gm([1e-15, 1e-3], tol=1e-9) == pytest.approx(1e-6)
+    assert metrics.residual_gm([math.inf, 1e3], tol=1e-9, cap=1e3) == pytest.approx(1e3)
