@@ -1,0 +1,230 @@
+"""Export a problem set for qpbenchmark: qpsolvers `Problem` files plus a test-set module.
+
+Each QP (paper eq. 5) is written with `qpsolvers.Problem.save` as `data/<name>.npz`
+(P = I, q = 0, A = blockdiag(J_i), b = [v_d; ...; v_d], lb/ub = the stacked joint-speed bounds),
+dense, because `Problem.save` stores arrays as given and a sparse A would not load back.
+Beside them, `<module>.py` defines a `qpbenchmark.TestSet` subclass that yields those
+problems, so that
+
+    qpbenchmark <out>/<module>.py run          (or: python <out>/<module>.py run)
+
+benchmarks every installed qpsolvers backend on our problems, and `solutions.npz` holds the
+exact solutions (x, y, z_box; NaN where the QP is infeasible) to compare with.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from bench.problem import CoopQP
+from solvers.base import PRESETS
+
+#: qpbenchmark's settings name for each of our presets.
+QPBENCHMARK_SETTINGS = {"low": "low_accuracy", "mid": "mid_accuracy", "high": "high_accuracy"}
+
+_MODULE_NAME = re.compile(r"[a-z][a-z0-9]*(_[a-z0-9]+)*")
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+class _Item(Protocol):
+    """What export needs of a `bench.generator.ProblemItem`."""
+
+    name: str
+    qp: CoopQP
+    solution: np.ndarray | None
+    y: np.ndarray | None
+    z_box: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class Export:
+    """Where an export went: the test-set module, the problem files, the solutions file."""
+
+    module: Path
+    problems: tuple[Path, ...]
+    solutions: Path
+    class_name: str
+
+
+def class_name_for(module_name: str) -> str:
+    """The class name qpbenchmark's `load_test_set` looks for in `<module_name>.py`."""
+    return module_name.title().replace("_", "")
+
+
+def _check_module_name(module_name: str) -> None:
+    if not _MODULE_NAME.fullmatch(module_name):
+        raise ValueError(
+            f"module name {module_name!r} is not accepted; use lower-case letters, digits and "
+            "single underscores, starting with a letter (e.g. 'dualnet_bench')."
+        )
+
+
+def file_stem(name: str) -> str:
+    """A problem name made safe as a file name (qpbenchmark names problems by file stem)."""
+    stem = _UNSAFE.sub("_", name).strip("._")
+    if not stem:
+        raise ValueError(f"problem name {name!r} has no character usable in a file name.")
+    return stem
+
+
+def _unique_stems(names: Iterable[str]) -> list[str]:
+    stems = [file_stem(n) for n in names]
+    seen: dict[str, str] = {}
+    for name, stem in zip(names, stems, strict=True):
+        if stem in seen:
+            raise ValueError(
+                f"problems {seen[stem]!r} and {name!r} map to the same file name {stem!r}; "
+                "problem names must be unique."
+            )
+        seen[stem] = name
+    return stems
+
+
+def _nan_or(value: np.ndarray | None, size: int) -> np.ndarray:
+    return np.full(size, np.nan) if value is None else np.asarray(value, dtype=float)
+
+
+def save_solutions(items: list[_Item], stems: list[str], path: Path) -> None:
+    """Exact x, y, z_box of each problem as `<stem>/x` etc. in one .npz (NaN = infeasible)."""
+    arrays: dict[str, np.ndarray] = {}
+    for item, stem in zip(items, stems, strict=True):
+        qp = item.qp
+        arrays[f"{stem}/x"] = _nan_or(item.solution, qp.size)
+        arrays[f"{stem}/y"] = _nan_or(item.y, qp.k * qp.n)
+        arrays[f"{stem}/z_box"] = _nan_or(item.z_box, qp.size)
+        arrays[f"{stem}/feasible"] = np.array(item.solution is not None)
+    np.savez_compressed(path, **arrays)
+
+
+def export_problem_set(
+    problem_set: Iterable[_Item],
+    out_dir: str | Path,
+    module_name: str = "dualnet_bench",
+    title: str = "dualnet-bench cooperative-manipulator QPs",
+    meta: Mapping[str, Any] | None = None,
+    time_limit_s: float = 10.0,
+) -> Export:
+    """Write `problem_set` (a `bench.generator.ProblemSet`, or any of its items) for qpbenchmark.
+
+    Args:
+        problem_set: items with .name, .qp (CoopQP, eq. 5), .solution, .y, .z_box.
+        out_dir: folder to write into (created); existing files of the same names are replaced.
+        module_name: name of the test-set module; its class is `class_name_for(module_name)`.
+        title: the qpbenchmark report title.
+        meta: facts about the set written into the module's description (scenario, period...).
+        time_limit_s: qpbenchmark's per-solve time limit for every settings group.
+
+    Raises:
+        ValueError: for an empty set, an unusable module name or colliding problem names.
+    """
+    _check_module_name(module_name)
+    if not (np.isfinite(time_limit_s) and time_limit_s > 0):
+        raise ValueError(f"time_limit_s must be a positive number of seconds, got {time_limit_s}.")
+    items = list(problem_set)
+    if not items:
+        raise ValueError("the problem set is empty; there is nothing to export.")
+    stems = _unique_stems([item.name for item in items])
+    out = Path(out_dir)
+    data = out / "data"
+    data.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for item, stem in zip(items, stems, strict=True):
+        path = data / f"{stem}.npz"
+        item.qp.stacked(sparse=False).save(str(path))
+        paths.append(path)
+    solutions = out / "solutions.npz"
+    save_solutions(items, stems, solutions)
+    infeasible = sum(item.solution is None for item in items)
+    facts = {"problems": len(items), "infeasible": infeasible, **dict(meta or {})}
+    module = out / f"{module_name}.py"
+    module.write_text(test_set_source(module_name, title, facts, time_limit_s))
+    return Export(module, tuple(paths), solutions, class_name_for(module_name))
+
+
+def _tolerances_source(time_limit_s: float) -> str:
+    lines = ['        "default": Tolerance(primal=1.0, dual=1.0, gap=1.0, '
+             f"runtime={time_limit_s!r}),"]
+    for preset, settings in QPBENCHMARK_SETTINGS.items():
+        eps = PRESETS[preset].eps_abs
+        lines.append(
+            f'        "{settings}": Tolerance(primal={eps!r}, dual={eps!r}, gap={eps!r}, '
+            f"runtime={time_limit_s!r}),"
+        )
+    return "\n".join(lines)
+
+
+def test_set_source(
+    module_name: str, title: str, facts: Mapping[str, Any], time_limit_s: float = 10.0
+) -> str:
+    """Python source of a qpbenchmark test-set module reading `data/*.npz` beside it."""
+    _check_module_name(module_name)
+    description = (
+        "QPs of paper eq. 5 (Li et al. 2012): minimize 1/2 |x|^2 subject to J_i x_i = v_d for "
+        "each arm i and joint-speed bounds; exported by `dualnet-bench export`. Facts: "
+        + json.dumps(dict(facts), sort_keys=True, default=str)
+        + ". Exact solutions (NaN where infeasible) are in solutions.npz."
+    )
+    return _TEMPLATE.format(
+        module=module_name,
+        cls=class_name_for(module_name),
+        title=title,
+        description=description,
+        tolerances=_tolerances_source(time_limit_s),
+    )
+
+
+_TEMPLATE = '''#!/usr/bin/env python3
+"""{title}: a qpbenchmark test set written by `dualnet-bench export`.
+
+Run it with `qpbenchmark {module}.py run` (or `python {module}.py run`); add
+`--solver osqp --settings high_accuracy` to run a subset. Results go to results/{module}.csv.
+"""
+
+from pathlib import Path
+from typing import Iterator
+
+import qpbenchmark
+from qpbenchmark import Problem, Tolerance
+from qpbenchmark.benchmark import main
+
+HERE = Path(__file__).resolve().parent
+
+
+class {cls}(qpbenchmark.TestSet):
+    """{title}."""
+
+    @property
+    def title(self) -> str:
+        return {title!r}
+
+    @property
+    def description(self) -> str:
+        return {description!r}
+
+    @property
+    def sparse_only(self) -> bool:
+        return False  # problems are stored dense; every backend can take them
+
+    def define_tolerances(self, runtime: float = 10.0) -> None:
+        """dualnet-bench presets low/mid/high = 1e-3/1e-6/1e-9 absolute, as qpbenchmark's."""
+        self.tolerances = {{
+{tolerances}
+        }}
+
+    def __iter__(self) -> Iterator[Problem]:
+        for path in sorted((HERE / "data").glob("*.npz")):
+            yield Problem.load(str(path))
+
+
+if __name__ == "__main__":
+    (HERE / "results").mkdir(exist_ok=True)
+    main(test_set_path=Path(__file__).resolve(),
+         results_path=HERE / "results" / "{module}.csv")
+'''

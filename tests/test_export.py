@@ -1,0 +1,103 @@
+"""bench.export: qpsolvers Problem files that load back equal, and a qpbenchmark test-set module."""
+
+from __future__ import annotations
+
+import importlib.util
+import py_compile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import qpsolvers
+
+from bench.export import class_name_for, export_problem_set, file_stem
+from bench.problem import CoopQP, speed_bounds
+
+
+@dataclass
+class _Item:
+    """Test data shaped like bench.generator.ProblemItem (no exact solution needed here)."""
+
+    name: str
+    qp: CoopQP
+    solution: np.ndarray | None = None
+    y: np.ndarray | None = None
+    z_box: np.ndarray | None = None
+
+
+def _items() -> list[_Item]:
+    rng = np.random.default_rng(3)
+    items = []
+    for i, ms in enumerate([(6,), (6, 7), (4, 6, 7)]):
+        bounds = [speed_bounds(m, eta=0.5 + i) for m in ms]
+        qp = CoopQP([rng.standard_normal((3, m)) for m in ms], 0.1 * rng.standard_normal(3),
+                    [b[0] for b in bounds], [b[1] for b in bounds])
+        x = rng.standard_normal(qp.size) if i != 1 else None  # one "infeasible" item
+        items.append(_Item(f"random k={len(ms)} #{i}", qp, x))
+    return items
+
+
+def _arrays(problem: qpsolvers.Problem) -> dict[str, np.ndarray]:
+    return {key: np.asarray(getattr(problem, key)) for key in ("P", "q", "A", "b", "lb", "ub")}
+
+
+def test_files_load_back_equal(tmp_path: Path) -> None:
+    items = _items()
+    export = export_problem_set(items, tmp_path, meta={"scenario": "test"})
+    assert [p.name for p in export.problems] == [f"{file_stem(i.name)}.npz" for i in items]
+    for item, path in zip(items, export.problems, strict=True):
+        loaded = qpsolvers.Problem.load(str(path))
+        assert loaded.G is None and loaded.h is None
+        expected = _arrays(item.qp.stacked(sparse=False))
+        for key, value in _arrays(loaded).items():
+            np.testing.assert_array_equal(value, expected[key], err_msg=f"{path.name}: {key}")
+
+
+def test_solutions_file_marks_infeasible(tmp_path: Path) -> None:
+    items = _items()
+    export = export_problem_set(items, tmp_path)
+    with np.load(export.solutions) as sol:
+        for item in items:
+            stem = file_stem(item.name)
+            assert bool(sol[f"{stem}/feasible"]) == (item.solution is not None)
+            if item.solution is None:
+                assert np.isnan(sol[f"{stem}/x"]).all()
+            else:
+                np.testing.assert_array_equal(sol[f"{stem}/x"], item.solution)
+
+
+def test_module_compiles_and_names_its_class(tmp_path: Path) -> None:
+    export = export_problem_set(_items(), tmp_path, module_name="coop_qps")
+    py_compile.compile(str(export.module), doraise=True)
+    assert export.class_name == class_name_for("coop_qps") == "CoopQps"
+    assert "class CoopQps(qpbenchmark.TestSet)" in export.module.read_text()
+
+
+@pytest.mark.skipif(importlib.util.find_spec("qpbenchmark") is None,
+                    reason="qpbenchmark is not installed, so the generated test set is only "
+                           "compiled, not loaded (pip install qpbenchmark to run this test)")
+def test_qpbenchmark_loads_the_test_set(tmp_path: Path) -> None:
+    from qpbenchmark.benchmark import load_test_set
+
+    items = _items()
+    export = export_problem_set(items, tmp_path, module_name="coop_qps_load")
+    test_set = load_test_set(str(export.module))
+    problems = list(test_set)
+    assert sorted(p.name for p in problems) == sorted(file_stem(i.name) for i in items)
+    assert test_set.tolerances["high_accuracy"].primal == 1e-9
+
+
+@pytest.mark.parametrize("bad", ["Dualnet", "2x", "a-b", "a__b", ""])
+def test_bad_module_name_refused(tmp_path: Path, bad: str) -> None:
+    with pytest.raises(ValueError, match="module name"):
+        export_problem_set(_items(), tmp_path, module_name=bad)
+
+
+def test_colliding_and_empty_sets_refused(tmp_path: Path) -> None:
+    a, b = _items()[:2]
+    b.name = a.name.replace("=", "_")  # same file stem as a
+    with pytest.raises(ValueError, match="same file name"):
+        export_problem_set([a, b], tmp_path)
+    with pytest.raises(ValueError, match="empty"):
+        export_problem_set([], tmp_path)
