@@ -9,12 +9,14 @@ so y stacks the lambda_i (k n,) and z_box the mu_i (sum m_i,), z_box > 0 at an u
 
 from __future__ import annotations
 
+import functools
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
 from bench.problem import CoopQP
 
@@ -136,3 +138,42 @@ def backend_tolerance(backend: str, tol: Tolerance) -> dict[str, Any]:
         "scs": {"eps_abs": a, "eps_rel": r},
     }
     return dict(table.get(backend, {}))
+
+
+def warm_parts(warm: Result | None, qp: CoopQP) -> tuple[np.ndarray | None, ...]:
+    """(x, y, z_box) of a previous Result where each fits `qp`'s shape, else None each."""
+    sizes = (qp.size, qp.k * qp.n, qp.size)
+    parts = (None, None, None) if warm is None else (warm.x, warm.y, warm.z_box)
+    return tuple(None if p is None or np.shape(p) != (s,) or not np.all(np.isfinite(p))
+                 else np.asarray(p, dtype=float) for p, s in zip(parts, sizes, strict=True))
+
+
+def guarded(solve):
+    """Wrap a `solve` method so a backend exception becomes Result.failure("error", reason)."""
+
+    @functools.wraps(solve)
+    def wrapper(self, qp: CoopQP, warm: Result | None = None) -> Result:
+        try:
+            return solve(self, qp, warm)
+        except Exception as exc:  # a backend failure is a result, never a crash of the run
+            return Result.failure("error", f"{type(exc).__name__}: {exc}")
+
+    return wrapper
+
+
+def constraint_matrix(qp: CoopQP, box: tuple[float, ...] = (1.0,)) -> sp.csc_matrix:
+    """[blockdiag(J_i); s_1 I; s_2 I; ..] for the signs s in `box`, CSC, every J entry stored.
+
+    Zeros of J are kept as stored entries, so the pattern (and the order of `.data`) depends
+    only on (n, m_1..m_k): a backend set up once per shape takes new values as `.data`.
+    """
+    n, kn, N = qp.n, qp.k * qp.n, qp.size
+    rows, data = [], []
+    for i, J in enumerate(qp.jacobians):
+        for c in range(J.shape[1]):
+            col = qp.slices[i].start + c
+            rows.append(np.r_[np.arange(i * n, (i + 1) * n), kn + N * np.arange(len(box)) + col])
+            data.append(np.r_[J[:, c], box])
+    indptr = np.arange(N + 1) * (n + len(box))
+    shape = (kn + N * len(box), N)
+    return sp.csc_matrix((np.concatenate(data), np.concatenate(rows), indptr), shape=shape)
