@@ -1,0 +1,221 @@
+"""The exact reference: QP (5) solved per module through its dual, KKT-certified.
+
+For one arm (J: n x m, bounds lo <= hi) the dual of (5) is, up to sign, the convex
+piecewise-quadratic function of lambda in R^n
+
+    phi(lambda) = sum_j psi_j(s_j) + lambda^T v_d,    s = -J^T lambda,
+    psi_j(s)    = max_{lo_j <= x <= hi_j} (s x - x^2 / 2) = s g_j(s) - g_j(s)^2 / 2,
+
+whose gradient is v_d - J g(-J^T lambda), so its minimisers are the roots of eq. (12),
+J g(-J^T lambda) = v_d, with g the clip of eq. (8). We find that root by semismooth Newton:
+the generalised Hessian is J D J^T, D the indicator of the joints g leaves free, regularised
+by |F| (a Levenberg-Marquardt term, which keeps rank-deficient pieces solvable and the local
+rate quadratic), with an Armijo line search on phi. Then theta_dot = g(-J^T lambda) (eq. 10)
+and mu = -theta_dot - J^T lambda (eq. 9), which satisfy stationarity (6a), the bounds and the
+complementarity (6c) by construction; only the equality (6b) is left to certify.
+
+The constraints are linear, so a feasible (5) always has multipliers: Newton fails to converge
+only when phi is unbounded below, i.e. the QP is infeasible. Then lambda drifts along a Farkas
+direction d with sigma_box(J^T d) < d^T v_d, which proves it; where no certificate shows up in
+time an LP (HiGHS) decides, and a feasible verdict there is reported as a numerical failure
+("unconverged"), never as an answer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linprog
+
+from bench.problem import CoopQP
+from solvers import register
+from solvers.base import Result, Solver, Timer
+
+#: Certified scaled KKT residual: |J x - v_d|_inf / (1 + |v_d|_inf + |J|_inf |x|_inf).
+KKT_TOL = 1e-10
+_NEWTON_TOL = 1e-13  # stop Newton well inside KKT_TOL: the last steps are nearly free
+_ARMIJO = 1e-4
+
+
+@dataclass(frozen=True)
+class ModuleSolution:
+    """The exact answer for one arm (one network module).
+
+    theta_dot, lam, mu are None unless `feasible`; `status` is "optimal", "infeasible" or
+    "unconverged" (the LP says feasible but Newton did not certify: a numerical failure, e.g.
+    a problem feasible by less than the certificate's margin).
+    `certificate` holds a Farkas direction d (sigma_box(J^T d) < d^T v_d) when one was found.
+    """
+
+    theta_dot: np.ndarray | None
+    lam: np.ndarray | None
+    mu: np.ndarray | None
+    feasible: bool
+    iterations: int
+    kkt: float
+    status: str = "optimal"
+    certificate: np.ndarray | None = None
+
+
+def _phi(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: np.ndarray) -> float:
+    """The convex dual function of one module (negated dual of (5))."""
+    s = -(J.T @ lam)
+    x = np.minimum(np.maximum(s, lo), hi)
+    return float(s @ x - 0.5 * (x @ x) + lam @ v)
+
+
+def _residual(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+              lam: np.ndarray) -> float:
+    """|J g(-J^T lambda) - v_d|_inf, the residual of eq. (12)."""
+    return float(np.max(np.abs(J @ np.minimum(np.maximum(-(J.T @ lam), lo), hi) - v)))
+
+
+def kkt_residual(J: np.ndarray, v: np.ndarray, x: np.ndarray) -> float:
+    """Scaled primal residual of (6b); (6a) and (6c) hold by construction of eqs. (9)-(10)."""
+    scale = 1.0 + np.max(np.abs(v)) + np.max(np.abs(J)) * np.max(np.abs(x), initial=0.0)
+    return float(np.max(np.abs(J @ x - v)) / scale)
+
+
+def farkas_margin(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  d: np.ndarray) -> float:
+    """d^T v - sigma_box(J^T d) for unit d: > 0 proves {J x = v, lo <= x <= hi} empty."""
+    nrm = np.linalg.norm(d)
+    if not np.isfinite(nrm) or nrm == 0:
+        return -np.inf
+    d = d / nrm
+    c = J.T @ d
+    return float(d @ v - np.sum(np.maximum(c * lo, c * hi)))
+
+
+def _lp_feasible(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """min |J x - v|_1 over the box (HiGHS): 0 when (5) is feasible for this arm."""
+    n, m = J.shape
+    # variables [x (m), r+ (n), r- (n)]: J x - r+ + r- = v, r >= 0
+    c = np.concatenate([np.zeros(m), np.ones(2 * n)])
+    A_eq = np.hstack([J, -np.eye(n), np.eye(n)])
+    bounds = [(a, b) for a, b in zip(lo, hi, strict=True)] + [(0, None)] * (2 * n)
+    res = linprog(c, A_eq=A_eq, b_eq=v, bounds=bounds, method="highs")
+    if res.status != 0:  # HiGHS failing on a 3-row LP is a bug worth surfacing
+        raise RuntimeError(f"LP feasibility check failed: {res.message}")
+    return float(res.fun)
+
+
+def _newton(J, v, lo, hi, lam, max_iter):
+    """Semismooth Newton on phi; returns (lam, x, residual, iterations, converged)."""
+    n = J.shape[0]
+    eye = np.eye(n)
+    tol = _NEWTON_TOL * (1.0 + np.max(np.abs(v)))
+    certain = KKT_TOL * (1.0 + np.max(np.abs(v)))  # a Farkas margin well above rounding
+    phi = _phi(J, v, lo, hi, lam)
+    for it in range(max_iter + 1):
+        s = -(J.T @ lam)
+        x = np.minimum(np.maximum(s, lo), hi)
+        F = J @ x - v  # = -grad phi, the residual of (12)
+        res = float(np.max(np.abs(F)))
+        if res <= tol:
+            return lam, x, res, it, True
+        if it == max_iter:
+            break
+        if it >= 3 and farkas_margin(J, v, lo, hi, -lam) > certain:
+            return lam, x, res, it, False  # lambda has drifted along a Farkas direction
+        Jf = J[:, (s > lo) & (s < hi)]
+        M = Jf @ Jf.T + float(np.linalg.norm(F)) * eye
+        step = np.linalg.solve(M, F)
+        trial = lam + step
+        if _residual(J, v, lo, hi, trial) <= 0.5 * res:
+            # local phase: phi's decrease (~|F|^2) is below its rounding, |F| is the judge
+            lam, phi = trial, _phi(J, v, lo, hi, trial)
+            continue
+        slope = -float(F @ step)  # directional derivative of phi, < 0
+        slack = 4e-16 * abs(phi)
+        t = 1.0
+        for _ in range(60):
+            trial = lam + t * step
+            phi_t = _phi(J, v, lo, hi, trial)
+            if phi_t <= phi + _ARMIJO * t * slope + slack:
+                break
+            t *= 0.5
+        else:
+            break  # no decrease left: the piece is flat to rounding
+        lam, phi = trial, phi_t
+    return lam, x, res, it, False
+
+
+def solve_module(J: np.ndarray, v_d: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                 lam0: np.ndarray | None = None, max_iter: int = 100) -> ModuleSolution:
+    """One arm's QP (5) exactly, through the root of eq. (12).
+
+    Args:
+        J: Jacobian (n x m); v_d: (n,); lower, upper: (m,) joint-speed bounds.
+        lam0: a starting lambda (n,), e.g. the previous sample's; zeros when None.
+        max_iter: Newton iterations before the infeasibility/degeneracy checks.
+    """
+    J = np.asarray(J, dtype=float)
+    v = np.asarray(v_d, dtype=float)
+    lo = np.asarray(lower, dtype=float)
+    hi = np.asarray(upper, dtype=float)
+    lam = np.zeros(J.shape[0]) if lam0 is None else np.array(lam0, dtype=float)
+    lam, x, _, iters, converged = _newton(J, v, lo, hi, lam, max_iter)
+    kkt = kkt_residual(J, v, x)
+    if converged or kkt <= KKT_TOL:
+        mu = -x - J.T @ lam  # eq. (9)
+        return ModuleSolution(x, lam, mu, True, iters, kkt)
+    # Not converged: the dual drifts along a Farkas direction when the QP is infeasible.
+    for d in (-lam, -(J @ x - v)):
+        if farkas_margin(J, v, lo, hi, d) > KKT_TOL * (1.0 + np.max(np.abs(v))):
+            return ModuleSolution(None, None, None, False, iters, kkt, "infeasible",
+                                  d / np.linalg.norm(d))
+    if _lp_feasible(J, v, lo, hi) > KKT_TOL * (1.0 + np.max(np.abs(v))):
+        return ModuleSolution(None, None, None, False, iters, kkt, "infeasible")
+    return ModuleSolution(None, None, None, False, iters, kkt, "unconverged")
+
+
+def exact_solve(qp: CoopQP, warm_y: np.ndarray | None = None, max_iter: int = 100) -> Result:
+    """QP (5) solved module by module (Remark 2); x, y = stacked lambda, z_box = stacked mu.
+
+    Status "infeasible" when any arm's QP is; "max_iter" when an arm is feasible by the LP but
+    Newton did not certify it. extras: "kkt" (worst scaled residual), "module_status".
+    """
+    n = qp.n
+    with Timer() as timer:
+        sols = []
+        for i, (J, lo, hi) in enumerate(zip(qp.jacobians, qp.lower, qp.upper, strict=True)):
+            lam0 = None if warm_y is None else warm_y[i * n:(i + 1) * n]
+            sols.append(solve_module(J, qp.v_d, lo, hi, lam0, max_iter))
+    iterations = sum(s.iterations for s in sols)
+    extras = {"kkt": max(s.kkt for s in sols), "module_status": [s.status for s in sols]}
+    if all(s.feasible for s in sols):
+        return Result(
+            x=np.concatenate([s.theta_dot for s in sols]), found=True, status="optimal",
+            y=np.concatenate([s.lam for s in sols]), z_box=np.concatenate([s.mu for s in sols]),
+            iterations=iterations, solve_time=timer.elapsed, extras=extras)
+    bad = [i for i, s in enumerate(sols) if not s.feasible]
+    if any(sols[i].status == "infeasible" for i in bad):
+        reason = f"arm(s) {bad}: J_i theta_dot_i = v_d has no solution inside the bounds"
+        return Result.failure("infeasible", reason, iterations=iterations,
+                              solve_time=timer.elapsed, extras=extras)
+    reason = f"arm(s) {bad}: Newton on eq. (12) did not reach the KKT tolerance"
+    return Result.failure("max_iter", reason, iterations=iterations, solve_time=timer.elapsed,
+                          extras=extras)
+
+
+class ExactSolver(Solver):
+    """The reference every accuracy figure is measured against; the preset is not used
+    (it always certifies KKT to KKT_TOL). Options: max_iter (Newton, per module)."""
+
+    name = "exact"
+
+    def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
+        warm_y = None
+        if warm is not None and warm.y is not None and warm.y.shape == (qp.k * qp.n,):
+            warm_y = warm.y
+        return exact_solve(qp, warm_y, int(self.options.get("max_iter", 100)))
+
+    def versions(self) -> dict[str, str]:
+        import scipy
+
+        return {"scipy": scipy.__version__, "numpy": np.__version__}
+
+
+register("exact", ExactSolver)
