@@ -1,0 +1,98 @@
+"""Every backend qpsolvers finds installed, as "qpsolvers:<name>": the common path users take.
+
+One `qpsolvers.solve_problem` call per QP on `CoopQP.stacked()` (sparse matrices for the
+backends that take only sparse ones), nothing reused between calls. qpsolvers' Solution
+already follows our dual convention (x + A^T y + z_box = 0, eq. 6a). build_time is the
+Problem's construction plus qpsolvers' own build_time; solve_time is qpsolvers' solve_time.
+"""
+
+from __future__ import annotations
+
+import warnings
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
+
+import numpy as np
+import qpsolvers
+
+from bench.problem import CoopQP
+from solvers import register
+from solvers.base import Result, Solver, Timer, backend_tolerance, guarded, warm_parts
+
+#: Words in a backend's status text (or qpsolvers' warnings) -> our status, first match wins.
+_KEYWORDS = (("infeasib", "infeasible"), ("inconsistent", "infeasible"),
+             ("iter", "max_iter"), ("time", "time_limit"))
+#: Distribution that provides each qpsolvers backend, for versions().
+_DISTRIBUTIONS = {"highs": "highspy", "proxqp": "proxsuite"}
+
+
+def _status_text(solution: qpsolvers.Solution, caught: list[warnings.WarningMessage]) -> str:
+    """The backend's own status, wherever qpsolvers put it, plus its warnings."""
+    info = solution.extras.get("info")
+    parts = [solution.extras.get("status"), getattr(info, "status", None)]
+    parts += [str(w.message) for w in caught]
+    return " ".join(str(p) for p in parts if p is not None).lower()
+
+
+def _status(solution: qpsolvers.Solution, text: str) -> str:
+    if solution.found:
+        return "optimal"
+    for word, status in _KEYWORDS:
+        if word in text:
+            return status
+    return "error"  # not found and the backend gave no reason through qpsolvers
+
+
+class QpsolversSolver(Solver):
+    """`qpsolvers.solve_problem(problem, solver=backend, **tolerance)`, cold each time."""
+
+    def __init__(self, backend: str, preset="mid", **options: Any) -> None:
+        super().__init__(preset, **options)
+        self.backend = backend
+        self.name = f"qpsolvers:{backend}"
+        self.sparse = backend not in qpsolvers.dense_solvers
+        self.settings = {**backend_tolerance(backend, self.tolerance), **self.options}
+
+    def versions(self) -> dict[str, str]:
+        dist = _DISTRIBUTIONS.get(self.backend, self.backend)
+        try:
+            backend_version = version(dist)
+        except PackageNotFoundError:
+            backend_version = "unknown"
+        return {"qpsolvers": qpsolvers.__version__, self.backend: backend_version}
+
+    @guarded
+    def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
+        with Timer() as build:
+            problem = qp.stacked(sparse=self.sparse)
+        x0 = warm_parts(warm, qp)[0]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            sol = qpsolvers.solve_problem(problem, solver=self.backend, initvals=x0,
+                                          **self.settings)
+        text = _status_text(sol, caught)
+        status = _status(sol, text)
+        keep = sol.x is not None and status in ("optimal", "max_iter") \
+            and np.all(np.isfinite(sol.x))
+        return Result(
+            x=np.asarray(sol.x, dtype=float) if keep else None, found=status == "optimal",
+            status=status, y=sol.y if keep else None, z_box=sol.z_box if keep else None,
+            iterations=_iterations(sol), build_time=build.elapsed + float(sol.build_time or 0),
+            solve_time=float(sol.solve_time or 0.0),
+            extras={"backend_status": text} if text else {},
+        )
+
+
+def _iterations(sol: qpsolvers.Solution) -> int:
+    """Iteration count where the backend reports one through qpsolvers, else 0."""
+    info = sol.extras.get("info")
+    for value in (getattr(info, "iter", None), sol.extras.get("iter"),
+                  sol.extras.get("iterations")):
+        if value is not None:
+            return int(np.ravel(value)[0])
+    return 0
+
+
+for _backend in qpsolvers.available_solvers:
+    register(f"qpsolvers:{_backend}",
+             lambda preset="mid", _b=_backend, **kw: QpsolversSolver(_b, preset, **kw))
