@@ -1,0 +1,150 @@
+"""Compiled (numba) loops of one module of the recurrent network (eq. 14).
+
+Each kernel integrates, in network time tau = t / eps,
+
+    d(lambda)/d(tau) = J g(-J^T lambda) - v_d          (eq. 14a)
+
+in place on `lam`, writes the output theta_dot = g(-J^T lambda) (eq. 14b) into `theta` and
+returns (iterations, status code). Plain loops, fastmath off, so the results match the numpy
+reference in `solvers.dualnet` to rounding. Every check of the Farkas certificate of
+infeasibility costs about one step, so it runs every `CERT_EVERY` steps only.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+OPTIMAL, INFEASIBLE, MAX_ITER = 0, 1, 2
+CERT_EVERY = 32
+#: alpha = 2 / (L + max(mu, MU_FLOOR * L)): the optimal fixed Euler step for the linear part,
+#: kept below 2/L (stable) when J J^T is singular or nearly so.
+MU_FLOOR = 0.05
+RK4_STEP = 2.5  # alpha * L for RK4; its stability interval on the negative axis ends at 2.785
+
+
+@njit(cache=True)
+def _eig_extremes(J):
+    """(largest, smallest) eigenvalue of J J^T: closed form for n = 3 (Smith 1961)."""
+    G = J @ J.T
+    n = G.shape[0]
+    if n != 3:
+        w = np.linalg.eigvalsh(G)
+        return w[-1], max(w[0], 0.0)
+    p1 = G[0, 1] ** 2 + G[0, 2] ** 2 + G[1, 2] ** 2
+    q = (G[0, 0] + G[1, 1] + G[2, 2]) / 3.0
+    p2 = (G[0, 0] - q) ** 2 + (G[1, 1] - q) ** 2 + (G[2, 2] - q) ** 2 + 2.0 * p1
+    if p2 <= 0.0:
+        return q, q
+    p = math.sqrt(p2 / 6.0)
+    b00, b11, b22 = (G[0, 0] - q) / p, (G[1, 1] - q) / p, (G[2, 2] - q) / p
+    b01, b02, b12 = G[0, 1] / p, G[0, 2] / p, G[1, 2] / p
+    det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) \
+        + b02 * (b01 * b12 - b11 * b02)
+    r = min(max(det / 2.0, -1.0), 1.0)
+    phi = math.acos(r) / 3.0
+    hi = q + 2.0 * p * math.cos(phi)
+    lo = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    return hi, max(lo, 0.0)
+
+
+@njit(cache=True)
+def default_step(J, rk4):
+    """alpha = h/eps from the spectrum of J J^T (|J|_2^2 = its largest eigenvalue)."""
+    big, small = _eig_extremes(J)
+    if big <= 0.0:
+        return 1.0  # J = 0: any step; the certificate or the residual decides
+    if rk4:
+        return RK4_STEP / big
+    return 2.0 / (big + max(small, MU_FLOOR * big))
+
+
+@njit(cache=True)
+def field(J, v, lo, hi, lam, theta, r):
+    """theta = g(-J^T lam) (eqs. 8, 14b), r = J theta - v (eq. 14a); returns |r|_inf."""
+    n, m = J.shape
+    for j in range(m):
+        s = 0.0
+        for i in range(n):
+            s -= J[i, j] * lam[i]
+        theta[j] = min(max(s, lo[j]), hi[j])
+    worst = 0.0
+    for i in range(n):
+        s = -v[i]
+        for j in range(m):
+            s += J[i, j] * theta[j]
+        r[i] = s
+        worst = max(worst, abs(s))
+    return worst
+
+
+@njit(cache=True)
+def certifies_infeasible(J, v, lo, hi, r):
+    """Farkas: min over the box of r^T J theta > r^T v proves J theta = v has no solution."""
+    n, m = J.shape
+    low, scale = 0.0, 0.0
+    for j in range(m):
+        c = 0.0
+        for i in range(n):
+            c += J[i, j] * r[i]
+        low += min(c * lo[j], c * hi[j])
+        scale += abs(c) * max(abs(lo[j]), abs(hi[j]))
+    rv = 0.0
+    for i in range(n):
+        rv += r[i] * v[i]
+    scale += abs(rv)
+    return low - rv > 1e-10 * scale + 1e-300
+
+
+@njit(cache=True)
+def euler(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
+    """Forward Euler, the discrete-time network: lam += alpha (J g(-J^T lam) - v)."""
+    n = J.shape[0]
+    r = np.empty(n)
+    if alpha <= 0.0:
+        alpha = default_step(J, False)
+    it = 0
+    while True:
+        worst = field(J, v, lo, hi, lam, theta, r)
+        if worst <= tol:
+            return it, OPTIMAL
+        if it % CERT_EVERY == CERT_EVERY - 1 and certifies_infeasible(J, v, lo, hi, r):
+            return it, INFEASIBLE
+        if it >= max_iter:
+            return it, MAX_ITER
+        for i in range(n):
+            lam[i] += alpha * r[i]
+        it += 1
+
+
+@njit(cache=True)
+def rk4(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
+    """Classical RK4 on d(lam)/d(tau) = J g(-J^T lam) - v with step alpha = h/eps."""
+    n = J.shape[0]
+    k1, k2, k3, k4 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    tmp = np.empty(n)
+    if alpha <= 0.0:
+        alpha = default_step(J, True)
+    it = 0
+    while True:
+        worst = field(J, v, lo, hi, lam, theta, k1)
+        if worst <= tol:
+            return it, OPTIMAL
+        if it % CERT_EVERY == CERT_EVERY - 1 and certifies_infeasible(J, v, lo, hi, k1):
+            return it, INFEASIBLE
+        if it >= max_iter:
+            return it, MAX_ITER
+        for i in range(n):
+            tmp[i] = lam[i] + 0.5 * alpha * k1[i]
+        field(J, v, lo, hi, tmp, theta, k2)
+        for i in range(n):
+            tmp[i] = lam[i] + 0.5 * alpha * k2[i]
+        field(J, v, lo, hi, tmp, theta, k3)
+        for i in range(n):
+            tmp[i] = lam[i] + alpha * k3[i]
+        field(J, v, lo, hi, tmp, theta, k4)
+        for i in range(n):
+            lam[i] += alpha / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        it += 1

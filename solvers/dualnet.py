@@ -1,0 +1,329 @@
+"""The recurrent dual network of Li et al. 2012, one module per arm (eqs. 8-14).
+
+Module i keeps its own state lambda_i (n,) and sees only J_i, its bounds and v_d:
+
+    eps * d(lambda_i)/dt = J_i g(-J_i^T lambda_i) - v_d        (state, eq. 14a)
+    theta_dot_i          = g(-J_i^T lambda_i)                  (output, eq. 14b)
+    mu_i                 = -g(-J_i^T lambda_i) - J_i^T lambda_i (box multipliers, eq. 9)
+
+with g the clip to [eta_minus, eta_plus] (eq. 8). In network time tau = t / eps the state
+equation is d(lambda)/d(tau) = F(lambda). Registered integrators:
+
+- ``dualnet``: forward Euler, the discrete-time network lambda += alpha F(lambda) with
+  alpha = h / eps, compiled by numba (the default);
+- ``dualnet-numpy``: the same Euler loop written in numpy, the readable reference;
+- ``dualnet-rk4``: classical RK4 on the same field, compiled;
+- ``dualnet-ode``: the continuous-time network (the paper's analog circuit) by
+  ``scipy.integrate.solve_ivp`` with a stiff method, stopped by an event.
+
+A module stops when |J_i theta_dot_i - v_d|_inf <= tol, when a Farkas certificate proves its
+v_d unreachable inside the bounds (status "infeasible": lambda would grow without bound), or
+when its budget of network time runs out (status "max_iter").
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from bench.problem import CoopQP
+from solvers import _dualnet_kernels as kernels
+from solvers import register
+from solvers.base import Result, Solver, Tolerance
+
+__all__ = ["DualNet", "DualNetNumpy", "DualNetODE", "DualNetRK4", "ModuleRun", "default_step",
+           "g", "module_field", "solve_arrays"]
+
+_STATUS = {kernels.OPTIMAL: "optimal", kernels.INFEASIBLE: "infeasible",
+           kernels.MAX_ITER: "max_iter"}
+DEFAULT_MAX_ITER = 200_000
+
+
+def g(x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The piecewise-linear activation of eq. (8): each x_j clipped to [eta_minus_j, eta_plus_j]."""
+    return np.minimum(np.maximum(x, lower), upper)
+
+
+def module_field(J: np.ndarray, v_d: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                 lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(theta_dot, F): output g(-J^T lambda) (eq. 14b) and the state's rate J theta_dot - v_d."""
+    theta = g(-(J.T @ lam), lower, upper)
+    return theta, J @ theta - v_d
+
+
+def default_step(J: np.ndarray, integrator: str = "euler") -> float:
+    """alpha = h/eps from the spectrum of J J^T, whose top eigenvalue is |J|_2^2.
+
+    Euler: 2 / (L + max(mu, 0.05 L)) with L, mu the extreme eigenvalues: the optimal fixed step
+    of the linear part, always < 2/L (stable, also when bounds freeze joints). RK4: 2.5 / L.
+    """
+    return float(kernels.default_step(np.ascontiguousarray(J, dtype=float), integrator == "rk4"))
+
+
+def _certifies_infeasible(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                          r: np.ndarray) -> bool:
+    """Farkas: min over the box of r^T J theta > r^T v_d proves J theta = v_d unreachable."""
+    c = J.T @ r
+    low = float(np.sum(np.minimum(c * lo, c * hi)))
+    rv = float(r @ v)
+    scale = float(np.sum(np.abs(c) * np.maximum(np.abs(lo), np.abs(hi)))) + abs(rv)
+    return low - rv > 1e-10 * scale + 1e-300
+
+
+def _box_multipliers(J: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                     lam: np.ndarray) -> np.ndarray:
+    """mu = -g(-J^T lambda) - J^T lambda (eq. 9), as s - g(s): exactly 0 on free joints."""
+    s = -(J.T @ lam)
+    return s - g(s, lo, hi)
+
+
+def euler_numpy(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: np.ndarray,
+                theta: np.ndarray, tol: float, alpha: float, max_iter: int) -> tuple[int, int]:
+    """Readable twin of `kernels.euler` (same signature and stopping rule, in place on lam)."""
+    if alpha <= 0.0:
+        alpha = default_step(J, "euler")
+    it = 0
+    while True:
+        theta[:], r = module_field(J, v, lo, hi, lam)
+        if np.max(np.abs(r)) <= tol:
+            return it, kernels.OPTIMAL
+        if it % kernels.CERT_EVERY == kernels.CERT_EVERY - 1 and \
+                _certifies_infeasible(J, v, lo, hi, r):
+            return it, kernels.INFEASIBLE
+        if it >= max_iter:
+            return it, kernels.MAX_ITER
+        lam += alpha * r  # the discrete-time network: lambda(t + h) = lambda + (h/eps) F
+        it += 1
+
+
+@dataclass
+class ModuleRun:
+    """One module's answer: output, state, status, steps and network time (units of eps)."""
+
+    theta: np.ndarray
+    lam: np.ndarray
+    status: str
+    iterations: int
+    time_eps: float
+
+
+def solve_arrays(J: np.ndarray, v_d: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                 lam0: np.ndarray | None = None, tol: float = 1e-9, step: float | None = None,
+                 max_iter: int = DEFAULT_MAX_ITER, integrator: str = "euler") -> ModuleRun:
+    """Run one module of the compiled network from lam0 (zeros: cold) without a Result.
+
+    For the tightest loops call `kernels.euler(J, v, lo, hi, lam, theta, tol, alpha,
+    max_iter)` directly: it works in place on C-contiguous float64 arrays.
+    """
+    kernel = {"euler": kernels.euler, "rk4": kernels.rk4, "numpy": euler_numpy}[integrator]
+    J = np.ascontiguousarray(J, dtype=float)
+    lam = np.zeros(J.shape[0]) if lam0 is None else np.array(lam0, dtype=float)
+    theta = np.empty(J.shape[1])
+    alpha = default_step(J, integrator) if step is None else float(step)
+    its, code = kernel(J, np.ascontiguousarray(v_d, dtype=float), lower, upper, lam, theta,
+                       float(tol), alpha, int(max_iter))
+    return ModuleRun(theta, lam, _STATUS[code], its, its * alpha)
+
+
+def _positive(options: dict[str, Any], key: str, default: float | None) -> float | None:
+    value = options.pop(key, default)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not \
+            (math.isfinite(value) and value > 0):
+        raise ValueError(f"dualnet option {key} must be a positive finite number, got {value!r}.")
+    return float(value)
+
+
+class DualNet(Solver):
+    """The network of eq. (14) as a Solver: forward Euler, compiled (registered "dualnet").
+
+    Options: eps (scaling factor, default 1e-3; converts network time to seconds), step
+    (alpha = h/eps; default from |J_i|_2, see `default_step`), max_iter (per module),
+    budget_time_eps (network-time budget per module, in units of eps; the tighter of it and
+    max_iter applies),
+    tol (overrides the preset's eps_abs on |J_i theta_dot_i - v_d|_inf).
+    """
+
+    name: ClassVar[str] = "dualnet"
+    integrator: ClassVar[str] = "euler"
+    _OPTIONS: ClassVar[tuple[str, ...]] = ("eps", "step", "max_iter", "budget_time_eps", "tol")
+
+    def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:
+        super().__init__(preset, **options)
+        unknown = sorted(set(options) - set(self._OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown {self.name} option(s) {', '.join(unknown)}; "
+                             f"accepted: {', '.join(self._OPTIONS)}.")
+        opts = dict(options)
+        self.eps = _positive(opts, "eps", 1e-3)
+        self.step = _positive(opts, "step", None)
+        self.budget_time_eps = _positive(opts, "budget_time_eps", None)
+        self.tol = _positive(opts, "tol", self.tolerance.eps_abs)
+        max_iter = opts.pop("max_iter", DEFAULT_MAX_ITER)
+        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) \
+                or max_iter < 1:
+            raise ValueError(
+                f"dualnet option max_iter must be a positive integer, got {max_iter!r}.")
+        self.max_iter = int(max_iter)
+
+    def versions(self) -> dict[str, str]:
+        import numba
+        return {"numba": numba.__version__, "numpy": np.__version__}
+
+    # --- one module ------------------------------------------------------------------------
+    def _kernel(self):
+        return kernels.rk4 if self.integrator == "rk4" else kernels.euler
+
+    def _run_module(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    lam: np.ndarray) -> ModuleRun:
+        """Integrate one module in place on lam; the budget caps the number of steps."""
+        J = np.ascontiguousarray(J)
+        alpha = self.step if self.step is not None else default_step(J, self.integrator)
+        max_iter = self.max_iter
+        if self.budget_time_eps is not None:
+            max_iter = min(max_iter, max(1, int(self.budget_time_eps / alpha)))
+        theta = np.empty(J.shape[1])
+        its, code = self._kernel()(J, v, lo, hi, lam, theta, self.tol, alpha, max_iter)
+        return ModuleRun(theta, lam, _STATUS[code], its, its * alpha)
+
+    # --- a team ----------------------------------------------------------------------------
+    def _initial_states(self, qp: CoopQP, warm: Result | None) -> list[np.ndarray]:
+        """Warm start from warm.y (stacked lambda) when it fits and is finite, else lambda = 0."""
+        y = None if warm is None else warm.y
+        kn = qp.k * qp.n
+        if y is not None and np.shape(y) == (kn,) and np.all(np.isfinite(y)):
+            lam = np.array(y, dtype=float)
+        else:
+            lam = np.zeros(kn)
+        return [lam[i * qp.n:(i + 1) * qp.n] for i in range(qp.k)]
+
+    def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
+        """k independent module runs (Remark 2); module wall times kept apart (decentralised)."""
+        t0 = time.perf_counter()
+        runs, times = [], []
+        for J, lo, hi, lam in zip(qp.jacobians, qp.lower, qp.upper,
+                                  self._initial_states(qp, warm), strict=True):
+            t = time.perf_counter()
+            runs.append(self._run_module(J, qp.v_d, lo, hi, lam))
+            times.append(time.perf_counter() - t)
+        return self._result(qp, runs, times, time.perf_counter() - t0)
+
+    def _result(self, qp: CoopQP, runs: list[ModuleRun], times: list[float],
+                total: float) -> Result:
+        statuses = [r.status for r in runs]
+        time_eps = max(r.time_eps for r in runs)
+        extras = {"time_eps": time_eps, "time_s": time_eps * self.eps,
+                  "module_times": times, "latency": max(times),
+                  "module_iterations": [r.iterations for r in runs],
+                  "module_time_eps": [r.time_eps for r in runs],
+                  "module_status": statuses}
+        iterations = max(r.iterations for r in runs)  # modules run side by side
+        if "infeasible" in statuses:
+            bad = [i for i, s in enumerate(statuses) if s == "infeasible"]
+            return Result.failure("infeasible", f"v_d is out of reach of arm(s) {bad} within "
+                                  "their bounds (Farkas certificate)", iterations=iterations,
+                                  solve_time=total, extras=extras)
+        x = np.concatenate([r.theta for r in runs])
+        lam = np.concatenate([r.lam for r in runs])
+        mu = np.concatenate([_box_multipliers(J, lo, hi, r.lam) for r, J, lo, hi in
+                             zip(runs, qp.jacobians, qp.lower, qp.upper, strict=True)])
+        found = all(s == "optimal" for s in statuses)
+        return Result(x=x, found=found, status="optimal" if found else "max_iter", y=lam,
+                      z_box=mu, iterations=iterations, solve_time=total, extras=extras)
+
+
+class DualNetNumpy(DualNet):
+    """Forward Euler in numpy: the readable reference of the compiled kernel."""
+
+    name: ClassVar[str] = "dualnet-numpy"
+
+    def _kernel(self):
+        return euler_numpy
+
+
+class DualNetRK4(DualNet):
+    """Classical RK4 on the network's state equation (14a), compiled."""
+
+    name: ClassVar[str] = "dualnet-rk4"
+    integrator: ClassVar[str] = "rk4"
+
+
+class DualNetODE(DualNet):
+    """The continuous-time network: solve_ivp with a stiff method, stopped by an event.
+
+    Extra options: method ("LSODA" default, "BDF" or "Radau"), rtol (1e-10), and
+    budget_time_eps (default 1e5 units of eps). Events stop at |F|_inf = tol/2 (converged) and
+    where the Farkas certificate holds (infeasible). iterations = right-hand-side evaluations.
+    """
+
+    name: ClassVar[str] = "dualnet-ode"
+    _OPTIONS: ClassVar[tuple[str, ...]] = DualNet._OPTIONS + ("method", "rtol")
+    _METHODS: ClassVar[tuple[str, ...]] = ("LSODA", "BDF", "Radau")
+
+    def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:
+        method = options.pop("method", "LSODA")
+        rtol = options.pop("rtol", 1e-10)
+        super().__init__(preset, **options)
+        if method not in self._METHODS:
+            raise ValueError(f"dualnet-ode method {method!r} is not stiff-capable here; "
+                             f"choose one of {', '.join(self._METHODS)}.")
+        self.method = method
+        self.rtol = _positive({"rtol": rtol}, "rtol", None)
+        if self.budget_time_eps is None:
+            self.budget_time_eps = 1e5
+
+    def _run_module(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                    lam: np.ndarray) -> ModuleRun:
+        def rhs(_tau: float, y: np.ndarray) -> np.ndarray:
+            return module_field(J, v, lo, hi, y)[1]
+
+        def jac(_tau: float, y: np.ndarray) -> np.ndarray:
+            free = (-(J.T @ y) > lo) & (-(J.T @ y) < hi)  # g' = 1 on free joints, else 0
+            return -(J[:, free] @ J[:, free].T)
+
+        def converged(_tau: float, y: np.ndarray) -> float:
+            return float(np.max(np.abs(rhs(0.0, y)))) - 0.5 * self.tol
+
+        def infeasible(_tau: float, y: np.ndarray) -> float:
+            return 1.0 if _certifies_infeasible(J, v, lo, hi, rhs(0.0, y)) else -1.0
+
+        converged.terminal = infeasible.terminal = True
+        atol = 1e-3 * self.tol / max(float(np.linalg.norm(J, 2)) ** 2, 1e-12)
+        if converged(0.0, lam) <= 0:  # events need a crossing: check the start by hand
+            return self._finish(J, v, lo, hi, lam, "optimal", 0, 0.0)
+        if infeasible(0.0, lam) > 0:
+            return self._finish(J, v, lo, hi, lam, "infeasible", 0, 0.0)
+        kw = {"jac": jac} if self.method != "LSODA" else {}
+        sol = solve_ivp(rhs, (0.0, self.budget_time_eps), lam, method=self.method,
+                        events=(converged, infeasible), rtol=self.rtol, atol=atol, **kw)
+        if sol.status == 1 and sol.t_events[1].size:
+            status, tau, end = "infeasible", float(sol.t_events[1][0]), sol.y_events[1][0]
+        elif sol.status == 1:
+            status, tau, end = "optimal", float(sol.t_events[0][0]), sol.y_events[0][0]
+        else:
+            status, tau, end = "max_iter", float(sol.t[-1]), sol.y[:, -1]
+        lam[:] = end
+        return self._finish(J, v, lo, hi, lam, status, int(sol.nfev), tau)
+
+    def _finish(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                lam: np.ndarray, status: str, nfev: int, tau: float) -> ModuleRun:
+        theta, r = module_field(J, v, lo, hi, lam)
+        if status == "optimal" and np.max(np.abs(r)) > self.tol:
+            status = "max_iter"  # the event fired on an interpolant that the state misses
+        return ModuleRun(theta, lam, status, nfev, tau)
+
+
+def _factory(cls: type[DualNet]):
+    def make(preset: str | Tolerance = "mid", **options: Any) -> DualNet:
+        return cls(preset, **options)
+    return make
+
+
+for _cls in (DualNet, DualNetNumpy, DualNetRK4, DualNetODE):
+    register(_cls.name, _factory(_cls))

@@ -1,0 +1,258 @@
+"""The recurrent network of eq. (14): agreement with the exact reference, integrators against
+each other, warm starts, duals of eq. (9), infeasibility and options."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.problem import CoopQP
+from solvers import _dualnet_kernels as kernels
+from solvers.base import Result
+from solvers.dualnet import (
+    DualNet,
+    DualNetNumpy,
+    DualNetODE,
+    DualNetRK4,
+    default_step,
+    euler_numpy,
+    g,
+    solve_arrays,
+)
+
+CLASSES = (DualNet, DualNetNumpy, DualNetRK4, DualNetODE)
+
+
+def reference(qp: CoopQP) -> Result:
+    """The exact solver (engineer B); Clarabel at a tight tolerance if it is not there."""
+    try:
+        from solvers.exact import exact_solve
+    except ImportError:
+        import qpsolvers
+        sol = qpsolvers.solve_problem(qp.stacked(), solver="clarabel", tol_feas=1e-12,
+                                      tol_gap_abs=1e-12, tol_gap_rel=0.0)
+        return Result(x=sol.x if sol.found else None, found=bool(sol.found),
+                      status="optimal" if sol.found else "infeasible", y=sol.y, z_box=sol.z_box)
+    return exact_solve(qp)
+
+
+def random_qp(seed: int, k: int = 2, ms=(6, 7), n: int = 3, eta: float = 10.0,
+              speed: float = 0.2) -> CoopQP:
+    """k random arms; a small eta makes bounds active (possibly infeasible: see feasible_qp)."""
+    rng = np.random.default_rng(seed)
+    jacs = [rng.standard_normal((n, ms[i % len(ms)])) * 0.5 for i in range(k)]
+    v = rng.standard_normal(n)
+    v *= speed / np.linalg.norm(v)
+    return CoopQP(jacs, v, [np.full(J.shape[1], -eta) for J in jacs],
+                  [np.full(J.shape[1], eta) for J in jacs])
+
+
+def active_qps(count: int = 6, **kw) -> list[tuple[CoopQP, Result]]:
+    """Feasible problems where the reference has at least one joint at a bound."""
+    out = []
+    for seed in range(200):
+        qp = random_qp(seed, eta=0.12, **kw)
+        ref = reference(qp)
+        if ref.found and np.any(np.isclose(np.abs(ref.x), 0.12, atol=1e-9)):
+            out.append((qp, ref))
+        if len(out) == count:
+            return out
+    raise AssertionError("no feasible problem with active bounds among 200 seeds")
+
+
+def test_g_is_the_clip_of_eq8():
+    x = np.array([-3.0, -0.5, 0.0, 0.7, 2.0])
+    lo, hi = np.full(5, -1.0), np.array([1.0, 1.0, 1.0, 0.5, 3.0])
+    assert np.array_equal(g(x, lo, hi), [-1.0, -0.5, 0.0, 0.5, 2.0])
+
+
+@pytest.mark.parametrize("cls", CLASSES)
+def test_matches_reference_without_active_bounds(cls):
+    for seed in range(4):
+        qp = random_qp(seed, k=3, ms=(6, 7, 8))
+        ref = reference(qp)
+        assert ref.found and np.all(np.abs(ref.x) < 10.0 - 1e-6)
+        res = cls("high").solve(qp)
+        assert res.found and res.status == "optimal", res.extras
+        assert np.max(qp.equality_residuals(res.x)) <= 1e-9
+        np.testing.assert_allclose(res.x, ref.x, atol=1e-7)
+
+
+@pytest.mark.parametrize("cls", CLASSES)
+def test_matches_reference_with_active_bounds(cls):
+    for qp, ref in active_qps(4):
+        res = cls("high").solve(qp)
+        assert res.found, res.extras
+        assert qp.bound_violation(res.x) == 0.0  # g keeps the output inside by construction
+        np.testing.assert_allclose(res.x, ref.x, atol=1e-6)
+        np.testing.assert_allclose(res.y, ref.y, atol=1e-4 * (1 + np.max(np.abs(ref.y))))
+
+
+def test_duals_follow_eq9_and_the_sign_convention():
+    qp, _ = active_qps(1)[0]
+    res = DualNet("high").solve(qp)
+    A = qp.A()
+    np.testing.assert_allclose(res.x + A.T @ res.y + res.z_box, 0.0, atol=1e-12)  # eq. (6a)
+    at_hi, at_lo = res.x >= qp.ub - 1e-12, res.x <= qp.lb + 1e-12
+    assert np.any(at_hi | at_lo)
+    assert np.all(res.z_box[at_hi] >= 0) and np.all(res.z_box[at_lo] <= 0)
+    assert np.all(res.z_box[~(at_hi | at_lo)] == 0.0)  # eq. (6c): mu = 0 strictly inside
+
+
+def test_numpy_and_compiled_euler_agree_to_1e12():
+    for qp, _ in active_qps(3) + [(random_qp(s), None) for s in range(3)]:
+        for J, lo, hi in zip(qp.jacobians, qp.lower, qp.upper, strict=True):
+            for max_iter in (7, 50, 400):  # a fixed number of steps: same trajectory
+                a_lam, b_lam = np.zeros(qp.n), np.zeros(qp.n)
+                a_th, b_th = np.empty(J.shape[1]), np.empty(J.shape[1])
+                alpha = default_step(J)
+                a = kernels.euler(J, qp.v_d, lo, hi, a_lam, a_th, 0.0, alpha, max_iter)
+                b = euler_numpy(J, qp.v_d, lo, hi, b_lam, b_th, 0.0, alpha, max_iter)
+                assert a == b
+                np.testing.assert_allclose(a_lam, b_lam, rtol=0, atol=1e-12)
+                np.testing.assert_allclose(a_th, b_th, rtol=0, atol=1e-12)
+        ra, rb = DualNet("high").solve(qp), DualNetNumpy("high").solve(qp)
+        assert ra.iterations == rb.iterations
+        np.testing.assert_allclose(ra.x, rb.x, rtol=0, atol=1e-12)
+
+
+def test_default_step_closed_form_matches_eigvalsh():
+    rng = np.random.default_rng(3)
+    for n, m in ((3, 6), (3, 3), (2, 5), (6, 7)):
+        J = rng.standard_normal((n, m))
+        w = np.linalg.eigvalsh(J @ J.T)
+        expected = 2.0 / (w[-1] + max(w[0], 0.05 * w[-1]))
+        assert default_step(J) == pytest.approx(expected, rel=1e-10)
+        assert default_step(J, "rk4") == pytest.approx(2.5 / w[-1], rel=1e-10)
+
+
+@pytest.mark.parametrize("n", [2, 6])
+def test_other_task_dimensions(n):
+    qp = random_qp(5, k=2, ms=(n + 1, n + 3), n=n)
+    res, ref = DualNet("high").solve(qp), reference(qp)
+    assert res.found
+    np.testing.assert_allclose(res.x, ref.x, atol=1e-6)
+
+
+@pytest.mark.parametrize("cls", [DualNetRK4, DualNetODE])
+def test_rk4_and_ode_reach_the_discrete_networks_fixed_point(cls):
+    for qp, _ in active_qps(2):
+        euler, other = DualNet("high").solve(qp), cls("high").solve(qp)
+        assert other.found
+        np.testing.assert_allclose(other.x, euler.x, atol=1e-7)
+        np.testing.assert_allclose(other.y, euler.y, atol=1e-5 * (1 + np.max(np.abs(euler.y))))
+        # the network time to converge is a property of eq. (14), not of the integrator
+        assert other.extras["time_eps"] == pytest.approx(euler.extras["time_eps"], rel=0.3)
+
+
+def drifting_sequence(steps: int = 20) -> list[CoopQP]:
+    """A slowly moving team, like consecutive control periods along a trajectory."""
+    base = random_qp(11, eta=0.15)
+    rng = np.random.default_rng(4)
+    drift = [rng.standard_normal(J.shape) * 2e-3 for J in base.jacobians]
+    return [CoopQP([J + s * D for J, D in zip(base.jacobians, drift, strict=True)], base.v_d,
+                   base.lower, base.upper) for s in range(steps)]
+
+
+@pytest.mark.parametrize("cls", [DualNet, DualNetRK4, DualNetODE])
+def test_warm_started_sequence_matches_cold_solves(cls):
+    solver, warm, saved = cls("high"), None, 0
+    for qp in drifting_sequence():
+        warm_res = solver.solve(qp, warm=warm)
+        cold = solver.solve(qp)
+        assert warm_res.found and cold.found
+        np.testing.assert_allclose(warm_res.x, cold.x, atol=1e-7)
+        saved += cold.iterations - warm_res.iterations
+        warm = warm_res
+    assert saved > 0  # tracking the moving optimum is cheaper than restarting
+
+
+def test_warm_start_of_the_wrong_shape_is_cold():
+    qp = random_qp(2)
+    wrong = Result(x=None, found=False, status="error", y=np.ones(qp.k * qp.n + 1))
+    nan = Result(x=None, found=False, status="error", y=np.full(qp.k * qp.n, np.nan))
+    cold = DualNet("high").solve(qp)
+    for warm in (wrong, nan):
+        res = DualNet("high").solve(qp, warm=warm)
+        assert res.iterations == cold.iterations and np.array_equal(res.x, cold.x)
+
+
+@pytest.mark.parametrize("cls", CLASSES)
+def test_infeasible_is_detected_quickly_without_nan(cls):
+    for seed in range(3):
+        qp = random_qp(seed, eta=0.05, speed=2.0)
+        assert not reference(qp).found
+        res = cls("high").solve(qp)
+        assert not res.found and res.status == "infeasible" and res.x is None
+        assert res.iterations < 2000 and res.solve_time < 2.0
+        assert np.all(np.isfinite(res.extras["module_time_eps"]))
+
+
+def test_one_infeasible_arm_makes_the_team_infeasible():
+    qp = random_qp(1, k=2, eta=10.0)
+    tight = CoopQP(qp.jacobians, qp.v_d, (qp.lower[0], np.full(qp.ms[1], -1e-3)),
+                   (qp.upper[0], np.full(qp.ms[1], 1e-3)))
+    res = DualNet("high").solve(tight)
+    assert res.status == "infeasible"
+    assert res.extras["module_status"] == ["optimal", "infeasible"]
+
+
+def test_budget_runs_out_as_max_iter():
+    qp = random_qp(3)
+    for opts in ({"max_iter": 3}, {"budget_time_eps": 1.0}):
+        res = DualNet("high", **opts).solve(qp)
+        assert res.status == "max_iter" and not res.found
+        assert np.all(np.isfinite(res.x))
+    res = DualNet("high", budget_time_eps=5.0).solve(qp)
+    assert res.extras["time_eps"] <= 5.0
+    ode = DualNetODE("high", budget_time_eps=0.5).solve(qp)
+    assert ode.status == "max_iter" and ode.extras["time_eps"] == pytest.approx(0.5)
+
+
+def test_tol_and_step_options():
+    qp = random_qp(6)
+    loose = DualNet("high", tol=1e-4).solve(qp)
+    assert loose.found and 1e-9 < np.max(qp.equality_residuals(loose.x)) <= 1e-4
+    small = DualNet("high", step=0.1 * default_step(qp.jacobians[0])).solve(qp)
+    assert small.found and small.iterations > DualNet("high").solve(qp).iterations
+    diverging = DualNet("high", step=10.0, max_iter=200).solve(qp)  # beyond 2/|J|^2
+    assert not diverging.found and diverging.status in ("max_iter", "infeasible")
+
+
+def test_timings_per_module():
+    qp = random_qp(7, k=3, ms=(6, 7, 8))
+    res = DualNet("mid", eps=1e-3).solve(qp)
+    assert len(res.extras["module_times"]) == 3
+    assert res.extras["latency"] == max(res.extras["module_times"]) <= res.solve_time
+    assert res.extras["time_s"] == pytest.approx(res.extras["time_eps"] * 1e-3)
+    assert res.iterations == max(res.extras["module_iterations"])
+
+
+def test_fast_path_matches_solver():
+    qp = random_qp(8, k=1)
+    res = DualNet("high").solve(qp)
+    run = solve_arrays(qp.jacobians[0], qp.v_d, qp.lower[0], qp.upper[0], tol=1e-9)
+    assert run.status == "optimal" and run.iterations == res.iterations
+    np.testing.assert_array_equal(run.theta, res.x)
+    again = solve_arrays(qp.jacobians[0], qp.v_d, qp.lower[0], qp.upper[0], lam0=run.lam)
+    assert again.iterations == 0
+
+
+@pytest.mark.parametrize("opts", [{"stepp": 1.0}, {"step": -1.0}, {"max_iter": 0},
+                                  {"eps": float("nan")}, {"tol": "tight"}])
+def test_bad_options_are_clear_errors(opts):
+    with pytest.raises(ValueError, match="dualnet"):
+        DualNet("mid", **opts)
+
+
+def test_bad_ode_method():
+    with pytest.raises(ValueError, match="RK45|choose one of"):
+        DualNetODE("mid", method="RK45")
+
+
+def test_registered_names():
+    import solvers
+    names = solvers.available()
+    for name in ("dualnet", "dualnet-numpy", "dualnet-rk4", "dualnet-ode"):
+        assert name in names
+    assert isinstance(solvers.make("dualnet-rk4", "low"), DualNetRK4)
