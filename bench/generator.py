@@ -1,0 +1,275 @@
+"""The QPs (5) a scenario produces along its trajectory, each with its exact solution.
+
+`problem_set` samples the task at t_j = j * period_s, builds QP (5) from the arms' current
+configurations (Jacobians, Remark 1 bounds when the scenario asks) and rolls the arms forward
+with the exact solution, theta <- theta + period_s * theta_dot* (explicit Euler on eq. 2), so
+every solver later faces the same problems. Where an item is infeasible the arms move with the
+clipped least-squares step g(J_i^+ v_d) instead, and the item records no solution.
+
+A set is saved as one .npz holding per-item flattened arrays plus their shapes; `load` checks
+the schema and refuses anything else with one clear sentence.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.problem import CoopQP
+from solvers.exact import exact_solve
+
+SCHEMA = "dualnet-bench/problem-set/1"
+#: A joint counts as at its bound when within this (rad/s) of it.
+ACTIVE_TOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class ProblemItem:
+    """One QP (5) with its exact answer. solution/y/z_box are None where infeasible."""
+
+    name: str
+    qp: CoopQP
+    solution: np.ndarray | None
+    configurations: tuple[np.ndarray, ...]
+    t: float
+    y: np.ndarray | None = None
+    z_box: np.ndarray | None = None
+
+    @property
+    def feasible(self) -> bool:
+        return self.solution is not None
+
+    def active(self) -> np.ndarray:
+        """Per joint: is the exact solution at a bound (empty when infeasible)."""
+        if self.solution is None:
+            return np.zeros(0, dtype=bool)
+        x, qp = self.solution, self.qp
+        return (x <= qp.lb + ACTIVE_TOL) | (x >= qp.ub - ACTIVE_TOL)
+
+
+@dataclass(eq=False)
+class ProblemSet:
+    """An ordered list of ProblemItems with where they came from (`meta`)."""
+
+    scenario: str
+    period_s: float
+    items: list[ProblemItem]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __iter__(self) -> Iterator[ProblemItem]:
+        return iter(self.items)
+
+    def __getitem__(self, index: int) -> ProblemItem:
+        return self.items[index]
+
+    def summary(self) -> dict[str, Any]:
+        """Counts, sizes, singular-value range of the J_i, share with an active bound."""
+        ks = sorted({it.qp.k for it in self.items})
+        ms = sorted({it.qp.ms for it in self.items})
+        sv = np.concatenate([np.linalg.svd(J, compute_uv=False)
+                             for it in self.items for J in it.qp.jacobians]) if self.items \
+            else np.zeros(1)
+        feasible = [it for it in self.items if it.feasible]
+        n_active = sum(bool(it.active().any()) for it in feasible)
+        joints = np.concatenate([it.active() for it in feasible]) if feasible else np.zeros(0)
+        return {
+            "scenario": self.scenario,
+            "count": len(self.items),
+            "k": ks[0] if len(ks) == 1 else ks,
+            "m": ms[0] if len(ms) == 1 else ms,
+            "period_s": self.period_s,
+            "t_range_s": (min((it.t for it in self.items), default=0.0),
+                          max((it.t for it in self.items), default=0.0)),
+            "sigma_min": float(sv.min()),
+            "sigma_max": float(sv.max()),
+            "active_share": n_active / len(self.items) if self.items else 0.0,
+            "active_joint_share": float(joints.mean()) if joints.size else 0.0,
+            "infeasible": len(self.items) - len(feasible),
+        }
+
+    # --- files -------------------------------------------------------------------------------
+    def save(self, path: str | Path) -> None:
+        """Write the set as .npz (no pickles: per-item arrays flattened, shapes alongside)."""
+        items = self.items
+        feas = np.array([it.feasible for it in items], dtype=bool)
+        cat = _concat
+        np.savez_compressed(
+            Path(path),
+            schema=np.array(SCHEMA),
+            scenario=np.array(self.scenario),
+            period_s=np.array(float(self.period_s)),
+            meta=np.array(json.dumps(self.meta)),
+            names=np.array([it.name for it in items], dtype=str),
+            t=np.array([it.t for it in items], dtype=float),
+            k=np.array([it.qp.k for it in items], dtype=np.int64),
+            n=np.array([it.qp.n for it in items], dtype=np.int64),
+            m=np.array([m for it in items for m in it.qp.ms], dtype=np.int64),
+            feasible=feas,
+            J=cat(J.ravel() for it in items for J in it.qp.jacobians),
+            v_d=cat(it.qp.v_d for it in items),
+            lower=cat(it.qp.lb for it in items),
+            upper=cat(it.qp.ub for it in items),
+            q=cat(q for it in items for q in it.configurations),
+            x=cat(it.solution for it in items if it.feasible),
+            y=cat(it.y for it in items if it.feasible),
+            z_box=cat(it.z_box for it in items if it.feasible),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> ProblemSet:
+        """Read a set written by `save`; a wrong or damaged file is a ValueError."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"no problem-set file at {path}.")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {key: data[key] for key in data.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            raise ValueError(f"{path} is not a readable .npz problem set ({exc}).") from None
+        if str(arrays.get("schema", "")) != SCHEMA:
+            raise ValueError(f"{path} is not a problem set of schema {SCHEMA!r}.")
+        try:
+            return _unpack(arrays)
+        except (KeyError, ValueError, IndexError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path} has schema {SCHEMA!r} but inconsistent contents: "
+                             f"{exc}") from None
+
+
+def _concat(parts) -> np.ndarray:
+    parts = [np.asarray(p, dtype=float).ravel() for p in parts]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+class _Reader:
+    """Takes consecutive chunks off a flat array, checking nothing is left over."""
+
+    def __init__(self, name: str, flat: np.ndarray) -> None:
+        self.name, self.flat, self.pos = name, flat, 0
+
+    def take(self, size: int) -> np.ndarray:
+        if self.pos + size > self.flat.size:
+            raise ValueError(f"array {self.name!r} is too short")
+        chunk = self.flat[self.pos:self.pos + size]
+        self.pos += size
+        return chunk
+
+    def done(self) -> None:
+        if self.pos != self.flat.size:
+            raise ValueError(f"array {self.name!r} has {self.flat.size - self.pos} values too many")
+
+
+def _unpack(a: dict[str, np.ndarray]) -> ProblemSet:
+    readers = {key: _Reader(key, a[key]) for key in
+               ("J", "v_d", "lower", "upper", "q", "x", "y", "z_box")}
+    arm_m = _Reader("m", a["m"])
+    count = a["names"].shape[0]
+    for key in ("t", "k", "n", "feasible"):
+        if a[key].shape != (count,):
+            raise ValueError(f"array {key!r} has shape {a[key].shape}, expected ({count},)")
+    items = []
+    for j in range(count):
+        k, n = int(a["k"][j]), int(a["n"][j])
+        ms = [int(m) for m in arm_m.take(k)]
+        take = {key: r.take for key, r in readers.items()}
+        jacs = tuple(take["J"](n * m).reshape(n, m) for m in ms)
+        qp = CoopQP(jacs, take["v_d"](n), tuple(take["lower"](m) for m in ms),
+                    tuple(take["upper"](m) for m in ms))
+        configs = tuple(take["q"](m).copy() for m in ms)
+        x = y = z = None
+        if bool(a["feasible"][j]):
+            x, y, z = (take["x"](qp.size).copy(), take["y"](k * n).copy(),
+                       take["z_box"](qp.size).copy())
+        items.append(ProblemItem(str(a["names"][j]), qp, x, configs, float(a["t"][j]), y, z))
+    for r in (*readers.values(), arm_m):
+        r.done()
+    return ProblemSet(str(a["scenario"]), float(a["period_s"]), items,
+                      json.loads(str(a["meta"])))
+
+
+# --- generation ------------------------------------------------------------------------------
+def _fallback_step(qp: CoopQP) -> list[np.ndarray]:
+    """Clipped least-squares joint speeds g(J_i^+ v_d) for an infeasible item (eq. 8)."""
+    return [np.clip(np.linalg.pinv(J) @ qp.v_d, lo, hi)
+            for J, lo, hi in zip(qp.jacobians, qp.lower, qp.upper, strict=True)]
+
+
+def _m_label(ms: Sequence[int]) -> str:
+    return str(ms[0]) if len(set(ms)) == 1 else "_".join(str(m) for m in ms)
+
+
+def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 0,
+                **scenario_kw: Any) -> ProblemSet:
+    """The QPs (5) along the scenario's trajectory at t_j = j period_s, j < count.
+
+    Args:
+        scenario: a Scenario, or a name for `bench.scenarios.make_scenario` (with `seed` and
+            `scenario_kw`, e.g. k, m, speed_scale, eta).
+        period_s: sample period; the arms move theta += period_s * theta_dot* between items.
+        count: number of items.
+
+    Items are named "<scenario>-k<k>-m<m>-<j:04d>" (m joined by "_" for mixed teams).
+    """
+    if not (np.isfinite(period_s) and period_s > 0):
+        raise ValueError(f"period_s must be a positive finite time in s, got {period_s}.")
+    if int(count) != count or count < 1:
+        raise ValueError(f"count must be a positive integer, got {count}.")
+    if isinstance(scenario, str):
+        from bench.scenarios import make_scenario
+
+        scenario = make_scenario(scenario, seed=seed, **scenario_kw)
+    elif scenario_kw:
+        raise ValueError("scenario options (" + ", ".join(scenario_kw) + ") apply only when "
+                         "the scenario is given by name.")
+    q = [np.array(qi, dtype=float) for qi in scenario.q0]
+    ms = [qi.size for qi in q]
+    prefix = f"{scenario.name}-k{len(q)}-m{_m_label(ms)}"
+    items, warm_y = [], None
+    for j in range(int(count)):
+        t = j * period_s
+        qp = scenario.qp(tuple(q), t)
+        res = exact_solve(qp, warm_y)
+        configs = tuple(qi.copy() for qi in q)
+        if res.status == "optimal":
+            items.append(ProblemItem(f"{prefix}-{j:04d}", qp, res.x, configs, t, res.y,
+                                     res.z_box))
+            steps, warm_y = qp.split(res.x), res.y
+        elif res.status == "infeasible":
+            items.append(ProblemItem(f"{prefix}-{j:04d}", qp, None, configs, t))
+            steps, warm_y = _fallback_step(qp), None
+        else:  # the reference failed to certify a feasible QP: no honest item to record
+            raise RuntimeError(f"exact reference failed at {prefix} t = {t}: "
+                               f"{res.extras.get('reason')}")
+        q = [qi + period_s * si for qi, si in zip(q, steps, strict=True)]
+    meta = {"scenario": scenario.name, "seed": seed, "count": int(count),
+            "period_s": float(period_s), "ms": ms, **_jsonable(scenario_kw)}
+    return ProblemSet(scenario.name, float(period_s), items, meta)
+
+
+def _jsonable(kw: dict[str, Any]) -> dict[str, Any]:
+    return {key: (list(v) if isinstance(v, tuple | list) else v) for key, v in kw.items()}
+
+
+def concat_sets(name: str, sets: Sequence[ProblemSet]) -> ProblemSet:
+    """One set from several (period_s of the first; each part's meta kept under "parts")."""
+    items = [it for s in sets for it in s.items]
+    period = sets[0].period_s if sets else 0.0
+    return ProblemSet(name, period, items, {"parts": [s.meta for s in sets]})
+
+
+AGREEMENT_PATH = "data/agreement.npz"
+
+
+def agreement_set() -> ProblemSet:
+    """The small fixed set committed at bench/data/agreement.npz (see build_agreement_set)."""
+    with resources.as_file(resources.files("bench") / AGREEMENT_PATH) as path:
+        return ProblemSet.load(path)

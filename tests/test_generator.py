@@ -1,0 +1,156 @@
+"""The generator: rolled-forward problem sets, their exact solutions, .npz round trip."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from bench.generator import ProblemSet, agreement_set, problem_set
+from bench.problem import CoopQP, speed_bounds
+from bench.robots import puma560, serial_arm
+
+
+@dataclass(frozen=True, eq=False)
+class LineTeam:
+    """A minimal Scenario: arms moving every end-effector at a constant v_d (eq. 3)."""
+
+    name: str
+    arms: tuple
+    v: np.ndarray
+    eta: float = 1.0
+
+    @property
+    def q0(self):
+        return tuple(a.nominal.copy() for a in self.arms)
+
+    @property
+    def k(self) -> int:
+        return len(self.arms)
+
+    def qp(self, q, t, v_d=None):
+        bounds = [speed_bounds(a.m, self.eta) for a in self.arms]
+        return CoopQP(tuple(a.jacobian(qi) for a, qi in zip(self.arms, q, strict=True)),
+                      self.v if v_d is None else v_d,
+                      tuple(b[0] for b in bounds), tuple(b[1] for b in bounds))
+
+
+def _team(v=(0.0, 0.3, 0.1), eta=1.0) -> LineTeam:
+    arms = (puma560(base=(-0.7, 0, 0)), serial_arm(5, base=(0.7, 0, 0)))
+    return LineTeam("line", arms, np.array(v), eta)
+
+
+def test_rolls_forward_with_the_exact_solution():
+    period = 0.02
+    ps = problem_set(_team(), period_s=period, count=6)
+    assert len(ps) == 6 and [it.name for it in ps][:2] == ["line-k2-m6_5-0000", "line-k2-m6_5-0001"]
+    team = _team()
+    for a, b in zip(ps.items[:-1], ps.items[1:], strict=True):
+        assert b.t == pytest.approx(a.t + period)
+        for qa, qb, xa in zip(a.configurations, b.configurations, a.qp.split(a.solution),
+                              strict=True):
+            np.testing.assert_allclose(qb, qa + period * xa, atol=1e-15)
+        # the QP is the scenario's QP at the item's configurations
+        again = team.qp(b.configurations, b.t)
+        for J1, J2 in zip(again.jacobians, b.qp.jacobians, strict=True):
+            np.testing.assert_array_equal(J1, J2)
+    for it in ps:
+        assert np.max(it.qp.equality_residuals(it.solution)) < 1e-10
+        assert it.qp.bound_violation(it.solution) == 0.0
+        np.testing.assert_allclose(it.solution + it.qp.A().T @ it.y + it.z_box, 0, atol=1e-12)
+
+
+def test_deterministic_and_active_bounds_counted():
+    a = problem_set(_team(eta=0.48), period_s=0.05, count=5)
+    b = problem_set(_team(eta=0.48), period_s=0.05, count=5)
+    for ia, ib in zip(a, b, strict=True):
+        np.testing.assert_array_equal(ia.solution, ib.solution)
+    s = a.summary()
+    assert s["count"] == 5 and s["k"] == 2 and s["m"] == (6, 5)
+    assert s["infeasible"] == 0
+    assert s["active_share"] > 0  # eta = 0.48 rad/s is tight enough for this speed
+    assert 0 < s["sigma_min"] <= s["sigma_max"]
+    loose = problem_set(_team(v=(0, 0.01, 0)), period_s=0.05, count=3).summary()
+    assert loose["active_share"] == 0.0
+
+
+def test_infeasible_items_recorded_and_rolled_with_clipped_step():
+    ps = problem_set(_team(v=(0, 5.0, 0)), period_s=0.01, count=3)  # 5 m/s: out of reach
+    assert all(it.solution is None and it.y is None for it in ps)
+    assert ps.summary()["infeasible"] == 3
+    first, second = ps.items[0], ps.items[1]
+    for J, lo, hi, qa, qb in zip(first.qp.jacobians, first.qp.lower, first.qp.upper,
+                                 first.configurations, second.configurations, strict=True):
+        step = np.clip(np.linalg.pinv(J) @ first.qp.v_d, lo, hi)
+        np.testing.assert_allclose(qb, qa + 0.01 * step, atol=1e-15)
+
+
+def test_save_load_round_trip(tmp_path):
+    ps = problem_set(_team(v=(0, 0.3, 0.1), eta=0.4), period_s=0.05, count=3)
+    bad = problem_set(_team(v=(0, 5.0, 0)), period_s=0.05, count=2)
+    mixed = ProblemSet("mixed", 0.05, ps.items + bad.items, {"note": "x"})
+    path = tmp_path / "set.npz"
+    mixed.save(path)
+    back = ProblemSet.load(path)
+    assert back.scenario == "mixed" and back.meta == {"note": "x"} and len(back) == 5
+    for a, b in zip(mixed, back, strict=True):
+        assert a.name == b.name and a.t == b.t
+        for name in ("solution", "y", "z_box"):
+            va, vb = getattr(a, name), getattr(b, name)
+            assert (va is None) == (vb is None)
+            if va is not None:
+                np.testing.assert_array_equal(va, vb)
+        for pa, pb in zip((*a.qp.jacobians, *a.qp.lower, *a.qp.upper, *a.configurations),
+                          (*b.qp.jacobians, *b.qp.lower, *b.qp.upper, *b.configurations),
+                          strict=True):
+            np.testing.assert_array_equal(pa, pb)
+    assert back.summary() == mixed.summary()
+
+
+def test_load_refuses_bad_files(tmp_path):
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip file")
+    with pytest.raises(ValueError, match="not a readable"):
+        ProblemSet.load(junk)
+    other = tmp_path / "other.npz"
+    np.savez(other, a=np.zeros(3))
+    with pytest.raises(ValueError, match="schema"):
+        ProblemSet.load(other)
+    good = tmp_path / "good.npz"
+    problem_set(_team(), period_s=0.05, count=2).save(good)
+    with np.load(good) as data:
+        arrays = dict(data)
+    arrays["x"] = arrays["x"][:-1]
+    broken = tmp_path / "broken.npz"
+    np.savez(broken, **arrays)
+    with pytest.raises(ValueError, match="inconsistent"):
+        ProblemSet.load(broken)
+    with pytest.raises(FileNotFoundError):
+        ProblemSet.load(tmp_path / "missing.npz")
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="period_s"):
+        problem_set(_team(), period_s=0.0)
+    with pytest.raises(ValueError, match="count"):
+        problem_set(_team(), count=0)
+    with pytest.raises(ValueError, match="by name"):
+        problem_set(_team(), speed_scale=2.0)
+
+
+def test_agreement_set_is_exact_and_varied():
+    ps = agreement_set()
+    s = ps.summary()
+    assert 20 <= s["count"] <= 80
+    assert {1, 2, 4} <= set(s["k"])
+    assert any(len(set(ms)) > 1 for ms in s["m"])  # a heterogeneous team
+    assert 2 <= s["infeasible"] <= 5
+    assert s["active_share"] >= 0.3
+    assert {it.name.split("-")[0] for it in ps} >= {"transport", "tracking", "random"}
+    for it in ps:
+        if it.feasible:  # the committed answers still satisfy KKT (6)
+            assert np.max(it.qp.equality_residuals(it.solution)) < 1e-10
+            assert it.qp.bound_violation(it.solution) == 0.0
+            np.testing.assert_allclose(it.solution + it.qp.A().T @ it.y + it.z_box, 0,
+                                       atol=1e-12)
