@@ -1,0 +1,445 @@
+"""Closed-loop simulation of a team of arms (paper Section 5).
+
+Two kinds of controller drive the arms:
+
+* the continuous-time network (eq. 14), integrated together with the arms' kinematics as one
+  ODE in z = [theta_1..theta_k, lambda_1..lambda_k]:
+
+      d(theta_i)/dt     = g(-J_i(theta_i)^T lambda_i)                      (14b)
+      eps d(lambda_i)/dt = J_i(theta_i) g(-J_i(theta_i)^T lambda_i) - v_d(t) (14a)
+
+  The lambda part is stiff (time constant eps / sigma(J_i J_i^T)), so it is integrated with an
+  implicit method (scipy's Radau by default), restarted at the trajectory's corners where v_d
+  jumps. Accuracy is shown by tightening the tolerances (tests/test_simulate.py).
+
+* any registered solver as a sampled-data controller: every period T_s it solves QP (5) at the
+  arms' current configuration, and the joint speeds are held until the next sample. With
+  theta_dot constant over a period theta integrates exactly, theta += T_s theta_dot; the errors
+  are measured at `substeps` points inside each period. The discrete-time network is one such
+  solver ("dualnet"), warm-started from the previous sample's lambda.
+
+Both return a :class:`SimRecord` of plain numpy arrays. Optional task-space feedback replaces
+v_d by v_d + K (r_d - r), r the reference point (off by default, as in the paper).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from itertools import combinations
+from typing import Any
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from solvers import make
+from solvers.base import Result, Solver
+from solvers.dualnet import g
+
+#: What the continuous-time network is called in records and tables.
+CONTINUOUS = "network (continuous)"
+
+
+@dataclass
+class SimRecord:
+    """Time series of one closed-loop run; every array's first axis is time (N samples).
+
+    Errors follow Section 5.1: e_p = r_r - r_d with r_r the mean of the end-effectors,
+    e_v = v_r - v_d with v_r their mean velocity. The formation error is the largest change of a
+    pairwise end-effector distance since t = 0 (the payload must not be stretched).
+    """
+
+    scenario: str
+    controller: str
+    period_s: float | None  # None: continuous time
+    t: np.ndarray  # (N,)
+    theta: tuple[np.ndarray, ...]  # per arm (N, m_i)
+    theta_dot: tuple[np.ndarray, ...]  # per arm (N, m_i)
+    lam: tuple[np.ndarray, ...] | None  # per arm (N, n); None for a controller without one
+    end_effectors: np.ndarray  # (N, k, 3)
+    reference: np.ndarray  # (N, 3) r_r
+    desired: np.ndarray  # (N, 3) r_d
+    position_error: np.ndarray  # (N, 3)
+    velocity_error: np.ndarray  # (N, 3)
+    formation_error: np.ndarray  # (N,)
+    bound_violation: np.ndarray  # (N,)
+    step_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (S,) sample instants
+    compute_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (S,) wall per solve
+    step_status: tuple[str, ...] = ()  # (S,)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def k(self) -> int:
+        return len(self.theta)
+
+    def max_error(self, which: str = "position", after_s: float = 0.0) -> np.ndarray:
+        """Largest |error| per axis over t >= after_s, shape (3,)."""
+        series = {"position": self.position_error, "velocity": self.velocity_error}[which]
+        mask = self.t >= after_s
+        return np.max(np.abs(series[mask]), axis=0) if mask.any() else np.full(3, np.nan)
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def _check_horizon(scenario, duration_s: float | None) -> float:
+    full = float(scenario.trajectory.duration_s)
+    if duration_s is None:
+        return full
+    if not (np.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"duration_s must be a positive number of seconds, got {duration_s}.")
+    return float(duration_s)
+
+
+def _segments(scenario, horizon: float) -> list[tuple[float, float]]:
+    """[0, horizon] cut at the trajectory's corners (where v_d jumps)."""
+    cuts = [c for c in getattr(scenario.trajectory, "corners_s", ()) if 0.0 < c < horizon]
+    edges = [0.0, *sorted(cuts), horizon]
+    return [(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def _velocity_on(trajectory, t: float, a: float, b: float) -> np.ndarray:
+    """v_d(t) on the open segment (a, b): at its ends the one-sided limit from inside."""
+    pad = 1e-9 * max(1.0, b - a)
+    return np.asarray(trajectory.velocity(min(max(t, a + pad), b - pad)), dtype=float)
+
+
+def _desired(scenario, t: float) -> np.ndarray:
+    """r_d(t), the reference point's desired position."""
+    return np.asarray(scenario.trajectory.position(t), dtype=float)
+
+
+def _reference(scenario, ee: np.ndarray) -> np.ndarray:
+    """r_r: the mean of the end-effectors less the mean grasp offset (Section 5.1), (..., 3)."""
+    return ee.mean(axis=-2) - np.mean(np.asarray(scenario.grasp_offsets, float), axis=0)
+
+
+def _bounds_fn(scenario) -> Callable[[Sequence[np.ndarray]], tuple]:
+    """q -> (lower, upper); cached when the bounds do not depend on q (no Remark 1)."""
+    if getattr(scenario, "joint_limits", False):
+        return scenario.bounds
+    fixed = scenario.bounds(scenario.q0)
+    return lambda q: fixed
+
+
+def _pairwise(ee: np.ndarray) -> np.ndarray:
+    """(N, k, 3) -> (N, P) pairwise distances (P = 0 for one arm)."""
+    pairs = list(combinations(range(ee.shape[1]), 2))
+    if not pairs:
+        return np.zeros((ee.shape[0], 0))
+    return np.stack([np.linalg.norm(ee[:, a] - ee[:, b], axis=1) for a, b in pairs], axis=1)
+
+
+def _formation_error(ee: np.ndarray) -> np.ndarray:
+    d = _pairwise(ee)
+    if d.shape[1] == 0:
+        return np.zeros(ee.shape[0])
+    return np.max(np.abs(d - d[0]), axis=1)
+
+
+def _violation(theta_dot: Sequence[np.ndarray], bounds: tuple) -> float:
+    lo, hi = bounds
+    return float(max(max(np.max(lo_i - x), np.max(x - hi_i), 0.0)
+                     for x, lo_i, hi_i in zip(theta_dot, lo, hi, strict=True)))
+
+
+def _measure(scenario, t: float, thetas, theta_dots, v_d: np.ndarray, bounds) -> tuple:
+    """End-effectors, velocity error and bound violation at one instant."""
+    ee, vel = [], []
+    for arm, q, qd in zip(scenario.arms, thetas, theta_dots, strict=True):
+        p, J = arm.fk_jacobian(q)  # one Pinocchio pass for both
+        ee.append(p)
+        vel.append(J @ qd)
+    return np.array(ee), np.mean(vel, axis=0) - v_d, _violation(theta_dots, bounds)
+
+
+def _finish(scenario, controller: str, period_s, t, thetas, theta_dots, lams, ee, verr, viol,
+            **extra) -> SimRecord:
+    t = np.asarray(t, dtype=float)
+    ee = np.asarray(ee, dtype=float)
+    desired = np.array([_desired(scenario, ti) for ti in t])
+    reference = _reference(scenario, ee)
+    k = len(scenario.arms)
+    per_arm = lambda rows: tuple(np.array([r[i] for r in rows]) for i in range(k))  # noqa: E731
+    return SimRecord(
+        scenario=getattr(scenario, "name", "?"), controller=controller, period_s=period_s,
+        t=t, theta=per_arm(thetas), theta_dot=per_arm(theta_dots),
+        lam=None if lams is None else per_arm(lams), end_effectors=ee, reference=reference,
+        desired=desired, position_error=reference - desired, velocity_error=np.asarray(verr),
+        formation_error=_formation_error(ee), bound_violation=np.asarray(viol), **extra)
+
+
+# --- continuous-time network (eq. 14) --------------------------------------------------------
+
+
+class _NetworkODE:
+    """Right-hand side of eq. 14 coupled with the arms, and its Jacobian for the implicit
+    integrator. The Jacobian is exact in lambda and neglects dJ/dtheta (it only steers Newton's
+    iteration; the accuracy is set by the tolerances)."""
+
+    def __init__(self, scenario, eps: float, gain: float) -> None:
+        self.sc, self.eps, self.gain = scenario, eps, gain
+        self.arms = scenario.arms
+        self.ms = [int(arm.m) for arm in self.arms]
+        self.n = 3
+        self.k = len(self.arms)
+        ends = np.cumsum([0, *self.ms])
+        self.th = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:], strict=True)]
+        off = int(ends[-1])
+        self.la = [slice(off + 3 * i, off + 3 * i + 3) for i in range(self.k)]
+        self.size = off + 3 * self.k
+        self.bounds = _bounds_fn(scenario)
+        self.segment = (0.0, float(scenario.trajectory.duration_s))
+        self.nfev = 0
+
+    def split(self, z: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        return [z[s] for s in self.th], [z[s] for s in self.la]
+
+    def command(self, t: float, thetas) -> np.ndarray:
+        """v_d(t), plus K (r_d - r) when task-space feedback is on."""
+        v = _velocity_on(self.sc.trajectory, t, *self.segment)
+        if self.gain:
+            ee = np.array([arm.fk(q) for arm, q in zip(self.arms, thetas, strict=True)])
+            v = v + self.gain * (_desired(self.sc, t) - _reference(self.sc, ee))
+        return v
+
+    def outputs(self, thetas, lams) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Jacobians and theta_dot_i = g(-J_i^T lambda_i) (eq. 14b)."""
+        lo, hi = self.bounds(thetas)
+        jacs = [arm.jacobian(q) for arm, q in zip(self.arms, thetas, strict=True)]
+        tds = [g(-J.T @ lam, lo_i, hi_i) for J, lam, lo_i, hi_i in zip(jacs, lams, lo, hi,
+                                                                       strict=True)]
+        return jacs, tds
+
+    def __call__(self, t: float, z: np.ndarray) -> np.ndarray:
+        self.nfev += 1
+        thetas, lams = self.split(z)
+        v = self.command(t, thetas)
+        jacs, tds = self.outputs(thetas, lams)
+        dz = np.empty(self.size)
+        for i in range(self.k):
+            dz[self.th[i]] = tds[i]
+            dz[self.la[i]] = (jacs[i] @ tds[i] - v) / self.eps
+        return dz
+
+    def jac(self, t: float, z: np.ndarray) -> np.ndarray:
+        thetas, lams = self.split(z)
+        lo, hi = self.bounds(thetas)
+        out = np.zeros((self.size, self.size))
+        for i, (arm, q, lam) in enumerate(zip(self.arms, thetas, lams, strict=True)):
+            J = arm.jacobian(q)
+            d = -J.T @ lam
+            free = ((d >= lo[i]) & (d <= hi[i])).astype(float)  # D^+ g, eq. 17
+            DJt = free[:, None] * J.T
+            out[self.th[i], self.la[i]] = -DJt
+            out[self.la[i], self.la[i]] = -(J @ DJt) / self.eps
+        return out
+
+
+def simulate_network(
+    scenario,
+    duration_s: float | None = None,
+    eps: float | None = None,
+    lam0: Sequence[np.ndarray] | None = None,
+    feedback_gain: float = 0.0,
+    record_dt: float = 0.01,
+    method: str = "Radau",
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+) -> SimRecord:
+    """The continuous-time network (eq. 14) driving the arms over [0, duration_s].
+
+    Args:
+        scenario: a bench.scenarios.Scenario (arms, q0, trajectory, bounds, eps).
+        duration_s: horizon; the trajectory's full duration when None.
+        eps: the network's scaling factor; the scenario's (paper: 1e-3) when None.
+        lam0: initial lambda_i per arm; zeros (theta_dot = 0 at t = 0) when None.
+        feedback_gain: K of the optional task-space feedback v_d + K (r_d - r), 1/s.
+        record_dt: spacing of the recorded samples (corners are recorded too).
+        method, rtol, atol: passed to scipy.integrate.solve_ivp.
+
+    Returns:
+        A SimRecord; meta holds nfev (right-hand-side evaluations), njev, nlu, wall_s.
+    """
+    horizon = _check_horizon(scenario, duration_s)
+    eps = float(scenario.eps if eps is None else eps)
+    if not (np.isfinite(eps) and eps > 0):
+        raise ValueError(f"eps must be a positive scaling factor, got {eps}.")
+    if not (np.isfinite(record_dt) and record_dt > 0):
+        raise ValueError(f"record_dt must be a positive number of seconds, got {record_dt}.")
+    ode = _NetworkODE(scenario, eps, float(feedback_gain))
+    lam0 = [np.zeros(3)] * ode.k if lam0 is None else [np.asarray(v, float) for v in lam0]
+    z = np.concatenate([*(np.asarray(q, float) for q in scenario.q0), *lam0])
+    grid = np.arange(0.0, horizon + 0.5 * record_dt, record_dt)
+    grid = np.unique(np.concatenate([grid[grid <= horizon], [horizon]]))
+    states, times, stats = [], [], {"nfev": 0, "njev": 0, "nlu": 0, "steps": 0}
+    t0 = time.perf_counter()
+    for a, b in _segments(scenario, horizon):
+        ode.segment = (a, b)
+        t_eval = grid[(grid >= a) & (grid < b)]
+        t_eval = np.unique(np.concatenate([[a], t_eval]))
+        sol = solve_ivp(ode, (a, b), z, method=method, t_eval=t_eval, rtol=rtol, atol=atol,
+                        jac=ode.jac if method in ("Radau", "BDF", "LSODA") else None)
+        if not sol.success:
+            raise RuntimeError(f"the integrator failed on [{a}, {b}] s: {sol.message}")
+        for key in ("nfev", "njev", "nlu"):
+            stats[key] += int(getattr(sol, key))
+        stats["steps"] += len(sol.t)
+        times.append(sol.t)
+        states.append(sol.y.T)
+        z = sol.sol(b) if sol.sol is not None else _final(ode, sol, a, b, method, rtol, atol)
+    wall = time.perf_counter() - t0
+    times.append([horizon])
+    states.append(z[None, :])
+    return _record_network(scenario, ode, np.concatenate(times), np.concatenate(states), eps,
+                           dict(stats, wall_s=wall, method=method, rtol=rtol, atol=atol,
+                                eps=eps, feedback_gain=feedback_gain, horizon_s=horizon))
+
+
+def _final(ode, sol, a, b, method, rtol, atol) -> np.ndarray:
+    """State at the segment's end b (solve_ivp's last point is b itself when t_eval omits it)."""
+    if sol.t[-1] == b:
+        return sol.y[:, -1]
+    ode.segment = (a, b)
+    end = solve_ivp(ode, (sol.t[-1], b), sol.y[:, -1], method=method, rtol=rtol, atol=atol,
+                    jac=ode.jac if method in ("Radau", "BDF", "LSODA") else None)
+    return end.y[:, -1]
+
+
+def _record_network(scenario, ode: _NetworkODE, t, Z, eps, meta) -> SimRecord:
+    corners = [c for c in getattr(scenario.trajectory, "corners_s", ())]
+    rows = {"th": [], "td": [], "la": [], "ee": [], "ve": [], "bv": []}
+    horizon = meta["horizon_s"]
+    for ti, z in zip(t, Z, strict=True):
+        ode.segment = _segment_of(ti, corners, horizon)
+        thetas, lams = ode.split(z)
+        _, tds = ode.outputs(thetas, lams)
+        v_d = _velocity_on(scenario.trajectory, ti, *ode.segment)
+        ee, verr, viol = _measure(scenario, ti, thetas, tds, v_d, ode.bounds(thetas))
+        for key, val in zip(rows, (thetas, tds, lams, ee, verr, viol), strict=True):
+            rows[key].append(val)
+    return _finish(scenario, CONTINUOUS, None, t, rows["th"], rows["td"], rows["la"],
+                   rows["ee"], rows["ve"], rows["bv"], meta=meta)
+
+
+def _segment_of(t: float, corners: Sequence[float], horizon: float) -> tuple[float, float]:
+    """The corner-free segment [a, b) holding t (the last one holds the horizon itself)."""
+    edges = [0.0, *sorted(c for c in corners if 0.0 < c < horizon), horizon]
+    idx = int(np.searchsorted(edges, t, side="right")) - 1
+    idx = min(max(idx, 0), len(edges) - 2)
+    return edges[idx], edges[idx + 1]
+
+
+# --- sampled-data control with any registered solver -----------------------------------------
+
+
+def simulate_sampled(
+    scenario,
+    solver: str | Solver,
+    period_s: float,
+    duration_s: float | None = None,
+    preset: str = "mid",
+    options: dict[str, Any] | None = None,
+    substeps: int | None = None,
+    feedback_gain: float = 0.0,
+    max_wall_s: float | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> SimRecord:
+    """A registered solver as a sampled-data controller with zero-order hold.
+
+    Every `period_s` the QP (5) of the arms' current configuration is solved (warm-started from
+    the previous sample's Result); the joint speeds are held for one period, over which theta
+    integrates exactly. Any finite answer is applied, also one not certified optimal (a
+    real-time controller has nothing better); where a solve returns none the previous speeds are
+    held (counted in meta["failed_steps"]; meta["non_optimal_steps"] counts the others).
+
+    Args:
+        solver: a registry name (made with `preset` and `options`) or a made Solver.
+        period_s: the control period T_s.
+        substeps: measurement points per period; as many as keep them <= 1 ms apart when None.
+        max_wall_s: stop early once this much wall time is spent (meta["horizon_s"] says where).
+        progress: called with the simulated time after each sample (for a progress bar).
+    """
+    horizon = _check_horizon(scenario, duration_s)
+    if not (np.isfinite(period_s) and period_s > 0):
+        raise ValueError(f"period_s must be a positive number of seconds, got {period_s}.")
+    solver_obj = make(solver, preset, **(options or {})) if isinstance(solver, str) else solver
+    name = solver if isinstance(solver, str) else getattr(solver_obj, "name", "?")
+    sub = substeps or max(1, int(round(period_s / 1e-3)))
+    bounds = _bounds_fn(scenario)
+    thetas = [np.array(q, dtype=float) for q in scenario.q0]
+    k = len(thetas)
+    held = [np.zeros_like(q) for q in thetas]
+    warm: Result | None = None
+    rows = {"t": [], "th": [], "td": [], "la": [], "ee": [], "ve": [], "bv": []}
+    step_t, compute, status = [], [], []
+    failed, has_lam = 0, True
+    n_steps = int(np.floor(horizon / period_s + 1e-9))
+    start = time.perf_counter()
+    for step in range(n_steps):
+        t_k = step * period_s
+        v_cmd = np.asarray(scenario.trajectory.velocity(t_k), dtype=float)
+        if feedback_gain:
+            ee = np.array([a.fk(q) for a, q in zip(scenario.arms, thetas, strict=True)])
+            v_cmd = v_cmd + feedback_gain * (_desired(scenario, t_k) - _reference(scenario, ee))
+        qp = scenario.qp(thetas, t_k, v_d=v_cmd)
+        t0 = time.perf_counter()
+        res = solver_obj.solve(qp, warm=warm)
+        compute.append(time.perf_counter() - t0)
+        step_t.append(t_k)
+        status.append(res.status)
+        # a real-time controller applies whatever answer it has (also a max_iter one)
+        if res.x is not None and np.shape(res.x) == (qp.size,) and np.all(np.isfinite(res.x)):
+            held = qp.split(res.x)
+            warm = res
+        else:
+            failed += 1
+        lam = _lambdas(res, k)
+        has_lam = has_lam and lam is not None
+        _record_period(scenario, rows, t_k, period_s, sub, thetas, held, lam,
+                       (qp.lower, qp.upper))
+        thetas = [q + period_s * qd for q, qd in zip(thetas, held, strict=True)]
+        if progress is not None:
+            progress(t_k + period_s)
+        if max_wall_s is not None and time.perf_counter() - start > max_wall_s:
+            break
+    reached = len(step_t) * period_s
+    # the last period's end, still under its held speeds
+    v_end = _velocity_on(scenario.trajectory, reached, reached - period_s, reached)
+    ee, verr, viol = _measure(scenario, reached, thetas, held, v_end, bounds(thetas))
+    rows["t"].append(reached)
+    for key, val in zip(("th", "td", "la", "ee", "ve", "bv"),
+                        (thetas, held, rows["la"][-1] if rows["la"] else None, ee, verr, viol),
+                        strict=True):
+        rows[key].append(val)
+    meta = dict(wall_s=time.perf_counter() - start, failed_steps=failed, horizon_s=reached,
+                non_optimal_steps=sum(st != "optimal" for st in status),
+                complete=reached >= horizon - 1e-9, preset=preset, options=dict(options or {}),
+                feedback_gain=feedback_gain, substeps=sub)
+    return _finish(scenario, name, float(period_s), rows["t"], rows["th"], rows["td"],
+                   rows["la"] if has_lam else None, rows["ee"], rows["ve"], rows["bv"],
+                   step_t=np.array(step_t), compute_s=np.array(compute),
+                   step_status=tuple(status), meta=meta)
+
+
+def _lambdas(res: Result, k: int) -> list[np.ndarray] | None:
+    """Per-arm lambda_i from Result.y (k n,), or None when the solver gave none."""
+    if res.y is None or np.size(res.y) != 3 * k:
+        return None
+    y = np.asarray(res.y, dtype=float)
+    return [y[3 * i:3 * i + 3] for i in range(k)]
+
+
+def _record_period(scenario, rows, t_k, period_s, sub, thetas, held, lam, bounds) -> None:
+    """Measure at `sub` points of one zero-order-hold period (theta moves linearly)."""
+    for j in range(sub):
+        tau = j * period_s / sub
+        t = t_k + tau
+        qs = [q + tau * qd for q, qd in zip(thetas, held, strict=True)]
+        v_d = np.asarray(scenario.trajectory.velocity(t), dtype=float)
+        ee, verr, viol = _measure(scenario, t, qs, held, v_d, bounds)
+        rows["t"].append(t)
+        for key, val in zip(("th", "td", "la", "ee", "ve", "bv"),
+                            (qs, held, lam, ee, verr, viol), strict=True):
+            rows[key].append(val)
