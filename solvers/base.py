@@ -167,13 +167,19 @@ def constraint_matrix(qp: CoopQP, box: tuple[float, ...] = (1.0,)) -> sp.csc_mat
     Zeros of J are kept as stored entries, so the pattern (and the order of `.data`) depends
     only on (n, m_1..m_k): a backend set up once per shape takes new values as `.data`.
     """
-    n, kn, N = qp.n, qp.k * qp.n, qp.size
-    rows, data = [], []
-    for i, J in enumerate(qp.jacobians):
-        for c in range(J.shape[1]):
-            col = qp.slices[i].start + c
-            rows.append(np.r_[np.arange(i * n, (i + 1) * n), kn + N * np.arange(len(box)) + col])
-            data.append(np.r_[J[:, c], box])
+    indices, indptr, shape = _pattern(qp.n, qp.ms, tuple(box))
+    signs = np.asarray(box, dtype=float)
+    data = np.concatenate([np.column_stack([J.T, np.broadcast_to(signs, (J.shape[1], len(box)))])
+                           .ravel() for J in qp.jacobians])
+    return sp.csc_matrix((data, indices, indptr), shape=shape)
+
+
+@functools.lru_cache(maxsize=64)
+def _pattern(n: int, ms: tuple[int, ...], box: tuple[float, ...]):
+    """CSC indices, indptr and shape of `constraint_matrix` for one shape (cached)."""
+    k, N = len(ms), sum(ms)
+    arm = np.repeat(np.arange(k), ms)  # arm of each column
+    rows = np.column_stack([arm[:, None] * n + np.arange(n),
+                            k * n + N * np.arange(len(box)) + np.arange(N)[:, None]])
     indptr = np.arange(N + 1) * (n + len(box))
-    shape = (kn + N * len(box), N)
-    return sp.csc_matrix((np.concatenate(data), np.concatenate(rows), indptr), shape=shape)
+    return rows.ravel(), indptr, (k * n + N * len(box), N)

@@ -6,6 +6,12 @@ eta_minus <= x <= eta_plus (`box_constraints=True`, so no inequality rows). Prox
 
 "proxsuite" solves the stacked team QP; "proxsuite-modules" keeps one ProxQP per arm, the
 decentralised split of Remark 2 that the network (eq. 14) also uses.
+
+Warm start (option warm_mode): "vectors" (default) passes the previous answer's x, y, z_box
+(InitialGuess.WARM_START); "previous" resumes ProxQP's own last state
+(WARM_START_WITH_PREVIOUS_RESULT, which also keeps its penalty parameters). Along a slowly
+varying sequence of QPs with new J, "previous" took more iterations than a cold start and
+"vectors" about half (tests/test_agreement.py::_trajectory, 40 steps at `mid`: 91, 56, 29).
 """
 
 from __future__ import annotations
@@ -33,7 +39,8 @@ _GUESS = proxqp.InitialGuess
 class _Workspace:
     """One ProxQP object for one problem shape, plus the Result it last produced."""
 
-    def __init__(self, qp: CoopQP, settings: dict[str, Any]) -> None:
+    def __init__(self, qp: CoopQP, settings: dict[str, Any], resume: bool) -> None:
+        self.resume = resume
         self.solver = proxqp.dense.QP(qp.size, qp.k * qp.n, 0, True)
         for key, value in settings.items():
             setattr(self.solver.settings, key, value)
@@ -50,10 +57,10 @@ class _Workspace:
             self.fresh = False
             x0, y0, z0 = warm_parts(warm, qp)
         with Timer() as run:
-            if warm is not None and warm is self.last:
+            if self.resume and warm is not None and warm is self.last:
                 s.settings.initial_guess = _GUESS.WARM_START_WITH_PREVIOUS_RESULT
                 s.solve()
-            elif x0 is not None:  # a Result from elsewhere: warm start from its vectors
+            elif x0 is not None:  # warm start from the previous answer's x, y, z_box
                 s.settings.initial_guess = _GUESS.WARM_START
                 s.solve(x0, y0, z0)
             else:  # cold: ProxQP's default first guess, whatever it solved before
@@ -81,8 +88,13 @@ class ProxSuiteSolver(Solver):
 
     def __init__(self, preset="mid", **options: Any) -> None:
         super().__init__(preset, **options)
-        self.settings = {"verbose": False, **backend_tolerance("proxqp", self.tolerance),
-                         **self.options}
+        opts = dict(self.options)
+        warm_mode = opts.pop("warm_mode", "vectors")
+        if warm_mode not in ("vectors", "previous"):
+            raise ValueError(
+                f"proxsuite warm_mode must be 'vectors' or 'previous', got {warm_mode!r}.")
+        self.resume = warm_mode == "previous"
+        self.settings = {"verbose": False, **backend_tolerance("proxqp", self.tolerance), **opts}
         self._cache: dict[tuple, _Workspace] = {}
 
     def versions(self) -> dict[str, str]:
@@ -93,7 +105,7 @@ class ProxSuiteSolver(Solver):
         if key in self._cache:
             return self._cache[key], 0.0
         with Timer() as t:
-            self._cache[key] = _Workspace(qp, self.settings)
+            self._cache[key] = _Workspace(qp, self.settings, self.resume)
         return self._cache[key], t.elapsed
 
     @guarded
@@ -113,7 +125,7 @@ class ProxSuiteModulesSolver(ProxSuiteSolver):
 
     @guarded
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
-        own = warm is not None and warm is self._last  # each module resumes its own state
+        own = self.resume and warm is not None and warm is self._last
         x0, y0, z0 = warm_parts(warm, qp)
         parts = []
         for i, sub in enumerate(qp.modules()):
