@@ -101,7 +101,7 @@ class Arm:
         for arr in (self.lower_limits, self.upper_limits):
             arr.setflags(write=False)
         nom = np.zeros(self.m) if nominal is None else np.array(nominal, dtype=float)
-        self.nominal = self._check(nom)
+        self.nominal = self.check_q(nom)
         self.nominal.setflags(write=False)
 
     def _fold_base(self, base: pin.SE3) -> None:
@@ -113,7 +113,8 @@ class Arm:
             if f.parentJoint == 0 and f.name != "universe":
                 f.placement = base * f.placement
 
-    def _check(self, q) -> np.ndarray:
+    def check_q(self, q) -> np.ndarray:
+        """q as a float array (m,), refusing other shapes and NaN/inf."""
         q = np.asarray(q, dtype=float)
         if q.shape != (self.m,):
             raise ValueError(f"q must have shape ({self.m},) for arm {self.name}, got {q.shape}.")
@@ -123,18 +124,18 @@ class Arm:
 
     def fk(self, q) -> np.ndarray:
         """End-effector position f(theta) (eq. 1) in world coordinates, (3,)."""
-        pin.framesForwardKinematics(self.model, self.data, self._check(q))
+        pin.framesForwardKinematics(self.model, self.data, self.check_q(q))
         return self.data.oMf[self.frame_id].translation.copy()
 
     def jacobian(self, q) -> np.ndarray:
         """Position Jacobian J(theta) (eq. 2), world-aligned axes, (3, m)."""
-        J = pin.computeFrameJacobian(self.model, self.data, self._check(q), self.frame_id,
+        J = pin.computeFrameJacobian(self.model, self.data, self.check_q(q), self.frame_id,
                                      pin.LOCAL_WORLD_ALIGNED)
         return J[:3]
 
     def fk_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
         """`fk(q)` and `jacobian(q)` from one kinematics pass."""
-        J = pin.computeFrameJacobian(self.model, self.data, self._check(q), self.frame_id,
+        J = pin.computeFrameJacobian(self.model, self.data, self.check_q(q), self.frame_id,
                                      pin.LOCAL_WORLD_ALIGNED)
         p = pin.updateFramePlacement(self.model, self.data, self.frame_id).translation.copy()
         return p, J[:3]
@@ -249,7 +250,7 @@ def inverse_kinematics(arm: Arm, target, q_start=None, tol_m: float = 1e-9,
     hi = np.minimum(arm.upper_limits - margin_rad, np.pi)
     if np.any(lo >= hi):
         raise ValueError(f"margin_rad = {margin_rad} leaves no room inside the joint limits.")
-    q = np.array(arm.nominal if q_start is None else arm._check(q_start))
+    q = np.array(arm.nominal if q_start is None else arm.check_q(q_start))
     if face_target:
         local = arm.base.actInv(target)
         q[0] += np.arctan2(local[1], local[0])

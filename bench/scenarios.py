@@ -1,0 +1,284 @@
+"""Teams of arms with their task: the paper's two simulations (Section 5) and random teams.
+
+A `Scenario` knows the arms, their start configurations, where each end-effector grasps the
+payload (offset from the reference point), the desired path r_d(t) with v_d(t), and the
+joint-speed bounds; `qp(q, t)` is the QP (5) at configurations q and time t.
+
+Start configurations: every end-effector starts exactly on its target r_d(0) + offset_i, so
+there is no initial position error. They come from `bench.robots.inverse_kinematics` (damped
+least squares from the arm's nominal elbow-up pose, joint 1 turned towards the target, angles in
+(-pi, pi] and at least 5 degrees inside the joint limits, |fk - target| <= 1e-9 m). Bases face
+the payload's centre (their x axis points at it), a choice the paper leaves open.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import pinocchio as pin
+from scipy.spatial.transform import Rotation
+
+from bench.problem import CoopQP, joint_limited_bounds, speed_bounds
+from bench.robots import Arm, inverse_kinematics, puma560, serial_arm
+from bench.trajectories import CirclePath, SquarePath
+
+Trajectory = SquarePath | CirclePath
+
+SCENARIO_NAMES = ("transport", "tracking", "random")
+
+#: Paper Section 5.1: bases and handle offsets (payload centre to handle).
+TRANSPORT_BASES = ((-0.7, 0.0, 0.0), (0.7, 0.0, 0.0))
+TRANSPORT_OFFSETS = ((-0.1, 0.0, 0.0), (0.1, 0.0, 0.0))
+#: Paper Section 5.2: bases; all end-effectors track the same point (zero offsets).
+TRACKING_BASES = ((-0.5, 0.5, 0.0), (-0.5, -0.5, 0.0), (0.7, 0.0, 0.0))
+
+
+def facing_base(position, centre=(0.0, 0.0, 0.0)) -> pin.SE3:
+    """A base at `position`, turned about z so that its x axis points at `centre`."""
+    p = np.asarray(position, dtype=float)
+    d = np.asarray(centre, dtype=float) - p
+    return pin.SE3(pin.utils.rotate("z", float(np.arctan2(d[1], d[0]))), p)
+
+
+def _readonly(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A team of k arms, their start configurations and the task of eq. (3)-(5).
+
+    Attributes:
+        name: a label.
+        arms: the k arms.
+        q0: start configurations, one (m_i,) array per arm (from inverse kinematics).
+        grasp_offsets: each end-effector minus the reference point, (3,) per arm.
+        trajectory: the reference point's desired path: position(t), velocity(t) = v_d.
+        eta_minus, eta_plus: joint-speed bounds per arm (eq. 5).
+        eps: the network's scaling factor epsilon (eq. 14; the paper: 1e-3).
+        joint_limits: when True the bounds also carry Remark 1's joint-angle limits.
+        c0: Remark 1's coefficient.
+    """
+
+    name: str
+    arms: tuple[Arm, ...]
+    q0: tuple[np.ndarray, ...]
+    grasp_offsets: tuple[np.ndarray, ...]
+    trajectory: Trajectory
+    eta_minus: tuple[np.ndarray, ...]
+    eta_plus: tuple[np.ndarray, ...]
+    eps: float = 1e-3
+    joint_limits: bool = False
+    c0: float = 1.0
+
+    def __post_init__(self) -> None:
+        k = len(self.arms)
+        if k < 1:
+            raise ValueError("a scenario needs k >= 1 arms; got none.")
+        for what in ("q0", "grasp_offsets", "eta_minus", "eta_plus"):
+            if len(getattr(self, what)) != k:
+                raise ValueError(f"{what} has {len(getattr(self, what))} entries for k = {k} arms.")
+        if not (np.isfinite(self.eps) and self.eps > 0):
+            raise ValueError(f"eps must be a positive finite scaling factor, got {self.eps}.")
+        if not (np.isfinite(self.c0) and self.c0 > 0):
+            raise ValueError(f"c0 must be positive and finite, got {self.c0}.")
+        q0 = tuple(_readonly(arm.check_q(q)) for arm, q in zip(self.arms, self.q0, strict=True))
+        offsets = tuple(_readonly(o) for o in self.grasp_offsets)
+        if any(o.shape != (3,) or not np.all(np.isfinite(o)) for o in offsets):
+            raise ValueError("each grasp offset must be a finite vector (3,).")
+        lo = tuple(_readonly(b) for b in self.eta_minus)
+        hi = tuple(_readonly(b) for b in self.eta_plus)
+        for i, (arm, a, b) in enumerate(zip(self.arms, lo, hi, strict=True)):
+            if a.shape != (arm.m,) or b.shape != (arm.m,):
+                raise ValueError(f"eta bounds of arm {i} must have shape ({arm.m},).")
+            if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(a <= b)):
+                raise ValueError(f"eta bounds of arm {i} must be finite, eta_minus <= eta_plus.")
+        for name, value in (("arms", tuple(self.arms)), ("q0", q0), ("grasp_offsets", offsets),
+                            ("eta_minus", lo), ("eta_plus", hi)):
+            object.__setattr__(self, name, value)
+
+    @property
+    def k(self) -> int:
+        """Number of arms."""
+        return len(self.arms)
+
+    @property
+    def ms(self) -> tuple[int, ...]:
+        """Joints per arm."""
+        return tuple(arm.m for arm in self.arms)
+
+    def _configs(self, q) -> list[np.ndarray]:
+        ok = q.ndim == 2 if isinstance(q, np.ndarray) else isinstance(q, Sequence)
+        if not ok or len(q) != self.k:
+            raise ValueError(f"q must be a sequence of k = {self.k} per-arm joint vectors.")
+        return [arm.check_q(qi) for arm, qi in zip(self.arms, q, strict=True)]
+
+    def bounds(self, q) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+        """Per-arm (lower, upper) speed bounds at q: eta, or with Remark 1's joint limits."""
+        if not self.joint_limits:
+            self._configs(q)
+            return self.eta_minus, self.eta_plus
+        pairs = [joint_limited_bounds(lo, hi, qi, arm.lower_limits, arm.upper_limits, self.c0)
+                 for arm, qi, lo, hi in zip(self.arms, self._configs(q), self.eta_minus,
+                                            self.eta_plus, strict=True)]
+        return tuple(p[0] for p in pairs), tuple(p[1] for p in pairs)
+
+    def qp(self, q, t: float, v_d=None) -> CoopQP:
+        """QP (5) at configurations q and time t: J_i(q_i), v_d = trajectory.velocity(t) unless
+        given, and `bounds(q)`."""
+        qs = self._configs(q)
+        jacs = tuple(arm.jacobian(qi) for arm, qi in zip(self.arms, qs, strict=True))
+        lower, upper = self.bounds(qs)
+        v = self.trajectory.velocity(t) if v_d is None else v_d
+        return CoopQP(jacs, v, lower, upper)
+
+    def end_effectors(self, q) -> np.ndarray:
+        """End-effector positions, (k, 3)."""
+        return np.array([arm.fk(qi) for arm, qi in zip(self.arms, self._configs(q), strict=True)])
+
+    def reference_point(self, q) -> np.ndarray:
+        """The payload's reference point r_r: mean of the end-effectors minus the mean offset
+        (= the plain mean of the end-effectors, as in Section 5.1, in all built-in scenarios,
+        whose offsets sum to zero)."""
+        return self.end_effectors(q).mean(axis=0) - np.mean(self.grasp_offsets, axis=0)
+
+    def targets(self, t: float) -> np.ndarray:
+        """Desired end-effector positions r_d(t) + offset_i, (k, 3)."""
+        return self.trajectory.position(t) + np.array(self.grasp_offsets)
+
+
+def _start_configurations(arms: Sequence[Arm], targets: np.ndarray) -> tuple[np.ndarray, ...]:
+    # 1e-11 m: a margin under the 1e-9 m the start poses promise.
+    return tuple(_readonly(inverse_kinematics(arm, p, face_target=True, tol_m=1e-11))
+                 for arm, p in zip(arms, targets, strict=True))
+
+
+def _eta(arms: Sequence[Arm], eta: float) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    pairs = [speed_bounds(arm.m, eta) for arm in arms]
+    return tuple(p[0] for p in pairs), tuple(p[1] for p in pairs)
+
+
+def _paper_scenario(name: str, bases, offsets, trajectory: Trajectory, eta: float, eps: float,
+                    **kw) -> Scenario:
+    arms = tuple(puma560(facing_base(b), name=f"puma560-{i + 1}") for i, b in enumerate(bases))
+    q0 = _paper_q0(name, tuple(map(tuple, bases)), tuple(map(tuple, offsets)),
+                   tuple(trajectory.position(0.0)))
+    lo, hi = _eta(arms, eta)
+    return Scenario(name, arms, q0, tuple(np.array(o, float) for o in offsets), trajectory,
+                    lo, hi, eps=eps, **kw)
+
+
+@lru_cache(maxsize=16)
+def _paper_q0(name, bases, offsets, start) -> tuple[np.ndarray, ...]:
+    """IK of a paper scenario, cached: it depends only on the geometry, not on speed or eta."""
+    arms = [puma560(facing_base(b)) for b in bases]
+    return _start_configurations(arms, np.asarray(start) + np.asarray(offsets))
+
+
+def paper_transport(speed_scale: float = 1.0, eta: float = 1.0, eps: float = 1e-3,
+                    joint_limits: bool = False, c0: float = 1.0) -> Scenario:
+    """Section 5.1: two Puma 560 at (-0.7, 0, 0) and (0.7, 0, 0) carry a payload by handles
+    0.1 m either side of its centre (the reference point) around the square (SquarePath);
+    the centre starts at the square's first corner (0, 0.3, -0.3)."""
+    return _paper_scenario("transport", TRANSPORT_BASES, TRANSPORT_OFFSETS,
+                           SquarePath(speed_scale=speed_scale), eta, eps,
+                           joint_limits=joint_limits, c0=c0)
+
+
+def paper_tracking(speed_scale: float = 1.0, eta: float = 1.0, eps: float = 1e-3,
+                   joint_limits: bool = False, c0: float = 1.0) -> Scenario:
+    """Section 5.2: three Puma 560 at (-0.5, 0.5, 0), (-0.5, -0.5, 0), (0.7, 0, 0), all
+    end-effectors on the tilted circle (CirclePath), starting at its start point."""
+    return _paper_scenario("tracking", TRACKING_BASES, ((0.0, 0.0, 0.0),) * 3,
+                           CirclePath(speed_scale=speed_scale), eta, eps,
+                           joint_limits=joint_limits, c0=c0)
+
+
+def _joint_counts(k: int, m) -> tuple[int, ...]:
+    if not isinstance(k, (int, np.integer)) or k < 1:
+        raise ValueError(f"k must be an integer >= 1 (number of arms), got {k!r}.")
+    ms = (m,) * int(k) if isinstance(m, (int, np.integer)) else tuple(m)
+    if len(ms) != k:
+        raise ValueError(f"m lists {len(ms)} joint counts for k = {k} arms; give one or k.")
+    for mi in ms:
+        if not isinstance(mi, (int, np.integer)) or not 4 <= mi <= 64:
+            raise ValueError(f"each m must be an integer from 4 to 64 (redundant in 3-D), "
+                             f"got {mi!r}.")
+    return tuple(int(mi) for mi in ms)
+
+
+#: Random teams: base ring radius, handle distance, path diameter and speed (m, m, m, m/s).
+RANDOM_BASE_RADIUS, RANDOM_HANDLE, RANDOM_DIAMETER, RANDOM_SPEED = 0.45, 0.1, 0.3, 0.04
+
+
+@lru_cache(maxsize=64)
+def _random_geometry(k: int, ms: tuple[int, ...], seed: int):
+    """Bases, offsets, path rotation and start configurations of a random team (cached)."""
+    rng = np.random.default_rng(seed)
+    angles = 2 * np.pi * (np.arange(k) + rng.uniform(-0.25, 0.25, k)) / k
+    radii = RANDOM_BASE_RADIUS + rng.uniform(-0.05, 0.05, k)
+    heights = rng.uniform(-0.1, 0.1, k)
+    bases = np.column_stack([radii * np.cos(angles), radii * np.sin(angles), heights])
+    toward = np.column_stack([np.cos(angles), np.sin(angles), np.zeros(k)])
+    offsets = RANDOM_HANDLE * toward + rng.uniform(-0.02, 0.02, (k, 3))
+    offsets -= offsets.mean(axis=0)  # reference point = mean of the end-effectors
+    rotation = Rotation.random(random_state=rng).as_matrix()
+    path = CirclePath(RANDOM_DIAMETER, RANDOM_SPEED, rotation=rotation)
+    arms = [serial_arm(mi, base=facing_base(b)) for mi, b in zip(ms, bases, strict=True)]
+    _check_reach(arms, path, offsets)
+    q0 = _start_configurations(arms, path.position(0.0) + offsets)
+    return bases, offsets, rotation, q0
+
+
+def _check_reach(arms: Sequence[Arm], path: CirclePath, offsets: np.ndarray) -> None:
+    """Every target along the path lies 0.1 m to 80% of the reach (0.86 m) from the base."""
+    pts = np.array([path.position(t) for t in np.linspace(0, path.duration_s, 32)])
+    for arm, o in zip(arms, offsets, strict=True):
+        dist = np.linalg.norm(pts + o - arm.base.translation, axis=1)
+        if dist.max() > 0.8 * 0.86 or dist.min() < 0.1:
+            raise ValueError(f"{arm.name}'s targets lie {dist.min():.2f}-{dist.max():.2f} m "
+                             "from its base, outside 0.10-0.69 m; choose another seed.")
+
+
+def random_team(k: int, m: int | Sequence[int] = 6, seed: int = 0, speed_scale: float = 1.0,
+                eta: float = 1.0, eps: float = 1e-3, joint_limits: bool = False,
+                c0: float = 1.0) -> Scenario:
+    """k serial arms (bench.robots.serial_arm, m joints each, or m[i] for arm i) around a shared
+    workspace, for sweeps over k and m.
+
+    Bases lie on a ring of radius 0.45 +- 0.05 m around the payload centre (origin), evenly
+    spread in angle with a seeded jitter, at heights +-0.1 m, each facing the centre. Arm i
+    grasps 0.1 m from the centre towards its base (+- 0.02 m jitter; offsets shifted to sum to
+    zero). The reference point runs a circle of diameter 0.3 m about the centre in a seeded
+    random plane at 0.04 m/s (times speed_scale), like the paper's 5.2.
+    """
+    ms = _joint_counts(k, m)
+    bases, offsets, rotation, q0 = _random_geometry(int(k), ms, int(seed))
+    arms = tuple(serial_arm(mi, base=facing_base(b), name=f"serial{mi}-{i + 1}")
+                 for i, (mi, b) in enumerate(zip(ms, bases, strict=True)))
+    path = CirclePath(RANDOM_DIAMETER, RANDOM_SPEED, speed_scale, rotation=rotation)
+    lo, hi = _eta(arms, eta)
+    return Scenario(f"random-k{k}-seed{seed}", arms, q0, tuple(offsets), path, lo, hi,
+                    eps=eps, joint_limits=joint_limits, c0=c0)
+
+
+def make_scenario(name: str, k: int | None = None, m: int | Sequence[int] | None = None,
+                  seed: int = 0, **kw) -> Scenario:
+    """A scenario by name: "transport" (k = 2, m = 6), "tracking" (k = 3, m = 6) or "random"
+    (k default 4, m default 6); further keywords go to the builder (speed_scale, eta, ...)."""
+    if name == "random":
+        return random_team(4 if k is None else k, 6 if m is None else m, seed=seed, **kw)
+    paper = {"transport": (paper_transport, 2), "tracking": (paper_tracking, 3)}
+    if name not in paper:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}.")
+    build, k_paper = paper[name]
+    if k not in (None, k_paper):
+        raise ValueError(f"the {name} task has k = {k_paper} arms, got k = {k}.")
+    if m not in (None, 6):
+        raise ValueError(f"the {name} task uses Puma 560 arms with m = 6 joints, got m = {m}.")
+    return build(**kw)

@@ -1,0 +1,127 @@
+"""Scenarios: start poses on target, inside limits; QP (5) built from the task; bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.problem import CoopQP
+from bench.scenarios import (
+    SCENARIO_NAMES,
+    make_scenario,
+    paper_tracking,
+    paper_transport,
+    random_team,
+)
+
+CASES = [lambda: paper_transport(), lambda: paper_tracking(),
+         lambda: random_team(3, 6, seed=0), lambda: random_team(5, [4, 7, 12, 30, 5], seed=4),
+         lambda: random_team(64, 8, seed=2)]
+
+
+@pytest.mark.parametrize("make", CASES)
+def test_start_on_target_inside_limits(make):
+    sc = make()
+    assert np.max(np.linalg.norm(sc.end_effectors(sc.q0) - sc.targets(0.0), axis=1)) <= 1e-9
+    np.testing.assert_allclose(sc.reference_point(sc.q0), sc.trajectory.position(0.0), atol=1e-9)
+    for arm, q in zip(sc.arms, sc.q0, strict=True):
+        assert q.shape == (arm.m,)
+        assert np.all(q > -np.pi) and np.all(q <= np.pi)
+        assert np.all(q > arm.lower_limits) and np.all(q < arm.upper_limits)
+        # Away from singularities: the start Jacobian has full row rank.
+        assert np.linalg.svd(arm.jacobian(q), compute_uv=False)[-1] > 0.05
+
+
+def test_paper_geometry():
+    tr = paper_transport()
+    assert tr.k == 2 and tr.ms == (6, 6)
+    np.testing.assert_allclose([a.base.translation for a in tr.arms], [(-0.7, 0, 0), (0.7, 0, 0)])
+    np.testing.assert_allclose(tr.targets(0.0), [(-0.1, 0.3, -0.3), (0.1, 0.3, -0.3)], atol=1e-15)
+    tk = paper_tracking()
+    np.testing.assert_allclose([a.base.translation for a in tk.arms],
+                               [(-0.5, 0.5, 0), (-0.5, -0.5, 0), (0.7, 0, 0)])
+    assert np.allclose(tk.targets(5.0), tk.trajectory.position(5.0))
+    assert tr.eps == 1e-3 and np.all(tr.eta_plus[0] == 1.0) and np.all(tr.eta_minus[1] == -1.0)
+
+
+def test_heterogeneous_team():
+    sc = random_team(3, [4, 9, 17], seed=7)
+    assert sc.ms == (4, 9, 17)
+    qp = sc.qp(sc.q0, 1.0)
+    assert qp.ms == (4, 9, 17)
+    # Offsets sum to zero, so the reference point is the mean of the end-effectors.
+    np.testing.assert_allclose(np.sum(sc.grasp_offsets, axis=0), 0.0, atol=1e-15)
+
+
+def test_random_team_deterministic_and_seeded():
+    a, b, c = random_team(4, 6, seed=3), random_team(4, 6, seed=3), random_team(4, 6, seed=4)
+    np.testing.assert_array_equal(np.concatenate(a.q0), np.concatenate(b.q0))
+    assert not np.allclose(a.arms[0].base.translation, c.arms[0].base.translation)
+
+
+@pytest.mark.parametrize("make", CASES[:3])
+def test_qp_is_the_task(make):
+    sc = make()
+    t = 3.7
+    qp = sc.qp(sc.q0, t)
+    assert isinstance(qp, CoopQP) and qp.k == sc.k and qp.n == 3
+    np.testing.assert_array_equal(qp.v_d, sc.trajectory.velocity(t))
+    for J, arm, q in zip(qp.jacobians, sc.arms, sc.q0, strict=True):
+        np.testing.assert_array_equal(J, arm.jacobian(q))
+    np.testing.assert_array_equal(qp.lb, -1.0)
+    np.testing.assert_array_equal(qp.ub, 1.0)
+    v = np.array([0.01, -0.02, 0.03])
+    np.testing.assert_array_equal(sc.qp(sc.q0, t, v_d=v).v_d, v)
+
+
+def test_speed_scale_and_eta():
+    sc = paper_transport(speed_scale=4.0, eta=0.3)
+    np.testing.assert_allclose(np.linalg.norm(sc.qp(sc.q0, 1.0).v_d), 0.2)
+    np.testing.assert_array_equal(sc.qp(sc.q0, 1.0).ub, 0.3)
+
+
+def test_joint_limits_tighten_bounds():
+    sc = paper_transport(joint_limits=True, c0=2.0)
+    arm = sc.arms[0]
+    q = np.array(sc.q0[0])
+    q[4] = arm.lower_limits[4] + 0.1  # 0.1 rad above joint 5's lower limit
+    lower, upper = sc.bounds((q, sc.q0[1]))
+    assert lower[0][4] == pytest.approx(-0.2)  # c0 (theta_min - theta) = -0.2 > -eta
+    assert upper[0][4] == 1.0
+    qp = sc.qp((q, sc.q0[1]), 0.0)
+    for i, (arm, qi) in enumerate(zip(sc.arms, (q, sc.q0[1]), strict=True)):
+        np.testing.assert_allclose(qp.lower[i], np.maximum(-1.0, 2.0 * (arm.lower_limits - qi)))
+        np.testing.assert_allclose(qp.upper[i], np.minimum(1.0, 2.0 * (arm.upper_limits - qi)))
+    assert np.all(paper_transport().bounds(sc.q0)[0][0] == -1.0)  # off by default
+
+
+def test_make_scenario_dispatch_and_errors():
+    assert SCENARIO_NAMES == ("transport", "tracking", "random")
+    assert make_scenario("transport").k == 2
+    assert make_scenario("tracking", k=3, m=6).k == 3
+    assert make_scenario("random", k=5, m=4, seed=1).ms == (4,) * 5
+    with pytest.raises(ValueError, match="choose one of transport, tracking, random"):
+        make_scenario("orbit")
+    with pytest.raises(ValueError, match="k = 2"):
+        make_scenario("transport", k=3)
+    with pytest.raises(ValueError, match="m = 6"):
+        make_scenario("tracking", m=7)
+
+
+@pytest.mark.parametrize("kw", [dict(k=0), dict(k=2.5), dict(k=3, m=3), dict(k=3, m=[4, 5]),
+                                dict(k=2, m=6, eta=-1.0), dict(k=2, speed_scale=0.0)])
+def test_random_team_bad_input(kw):
+    with pytest.raises(ValueError):
+        random_team(**kw)
+
+
+def test_bad_configurations():
+    sc = paper_transport()
+    with pytest.raises(ValueError, match="k = 2"):
+        sc.qp(sc.q0[:1], 0.0)
+    with pytest.raises(ValueError, match="shape"):
+        sc.qp((np.zeros(5), sc.q0[1]), 0.0)
+    with pytest.raises(ValueError, match="NaN"):
+        sc.end_effectors((np.full(6, np.nan), sc.q0[1]))
+    with pytest.raises(ValueError, match="eps"):
+        paper_tracking(eps=0.0)
