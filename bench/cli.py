@@ -55,6 +55,122 @@ def str_list(text: str) -> list[str]:
 # (each command module adds its `_add_*` / `_cmd_*` pair below and one line in COMMANDS)
 
 
+# --- run, check (engineer E) ------------------------------------------------------------------
+def _m_list(text: str) -> list[int | tuple[int, ...]]:
+    """argparse type: comma-separated joints per arm, each `6` or a mixed team `4-6-7`."""
+    out: list[int | tuple[int, ...]] = []
+    for part in str_list(text):
+        ms = tuple(positive_int(p) for p in part.split("-"))
+        out.append(ms[0] if len(ms) == 1 else ms)
+    return out
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the benchmark grid and write results.csv + meta.json",
+                       description="Run scenario x k x m x solver x preset x mode. With no "
+                       "flags: the default grid (both paper tasks, k sweep at m = 6, m sweep "
+                       "at k = 2, every solver, presets low/mid/high, cold and warm).")
+    p.add_argument("--quick", action="store_true", help="a small subset for CI (~30 s)")
+    p.add_argument("--config", help="TOML file whose keys are RunConfig fields")
+    p.add_argument("--scenario", type=str_list, help="comma-separated: transport,tracking,random")
+    p.add_argument("--k", type=int_list, help="arms for the random teams, e.g. 1,2,4")
+    p.add_argument("--m", type=_m_list, help="joints per arm for the random teams, e.g. 6,7 "
+                   "or 4-6-7 for a mixed team")
+    p.add_argument("--solvers", type=str_list, help="comma-separated solver names")
+    p.add_argument("--presets", type=str_list, help="comma-separated: low,mid,high")
+    p.add_argument("--modes", type=str_list, help="comma-separated: cold,warm")
+    p.add_argument("--repeats", type=positive_int, help="timed solves per problem")
+    p.add_argument("--count", type=positive_int, help="problems per set")
+    p.add_argument("--time-limit", type=positive_float, dest="time_limit_s",
+                   help="seconds per solve; an overrun is recorded as time_limit")
+    p.add_argument("--period-s", type=positive_float, help="sample period of the sets, s")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--out", default="results", help="output folder (default: results)")
+    p.add_argument("--resume", action="store_true", help="skip the rows already in the CSV")
+    p.set_defaults(func=_cmd_run)
+
+
+def _run_config(args: argparse.Namespace):
+    from dataclasses import replace
+
+    from bench import runner
+
+    cfg = runner.QUICK if args.quick else runner.RunConfig()
+    if args.config:
+        cfg = runner.load_config(args.config, cfg)
+    flags = {"scenarios": args.scenario, "ks": args.k, "ms": args.m, "solvers": args.solvers,
+             "presets": args.presets, "modes": args.modes, "repeats": args.repeats,
+             "count": args.count, "time_limit_s": args.time_limit_s,
+             "period_s": args.period_s, "seed": args.seed}
+    given = {key: (tuple(v) if isinstance(v, list) else v) for key, v in flags.items()
+             if v is not None}
+    return replace(cfg, **given)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from bench import runner
+
+    cfg = _run_config(args)
+    names = cfg.solver_names()
+    sets = cfg.sets()
+    print(f"plan: {len(sets)} problem sets x {len(names)} solvers x {len(cfg.presets)} presets "
+          f"x {len(cfg.modes)} modes, {cfg.count} problems each, {cfg.repeats} repeats: "
+          f"{cfg.planned_solves()} solver calls (the bar's ETA is the estimate)", flush=True)
+    bar = tqdm(total=0, unit="job", file=sys.stderr, dynamic_ncols=True)
+
+    def start(total: int) -> None:
+        bar.total = total
+        bar.refresh()
+
+    try:
+        summary = runner.run(cfg, args.out, resume=args.resume, progress=bar.update,
+                             on_start=start)
+    except KeyboardInterrupt:
+        bar.close()
+        csv_path = Path(args.out) / runner.CSV_NAME
+        kept = max(0, len(csv_path.read_text().splitlines()) - 1) if csv_path.exists() else 0
+        print(f"interrupted: {kept} finished rows kept in {csv_path}; rerun the same command "
+              "with --resume to complete it.", file=sys.stderr)
+        return 130
+    bar.close()
+    print(f"wrote {summary.rows} rows ({summary.skipped} already done) to {summary.csv} and "
+          f"{summary.meta} in {summary.wall_s:.1f} s")
+    return 0
+
+
+def _add_check(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check", help="every solver at `high` must reproduce the committed "
+                       "exact solutions (bench/data/agreement.npz); exit 1 on disagreement")
+    p.add_argument("--solvers", type=str_list, help="comma-separated solver names (default: all)")
+    p.set_defaults(func=_cmd_check)
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from bench import runner
+
+    rows = runner.check_agreement(args.solvers)
+    by_solver: dict[str, list] = {}
+    for r in rows:
+        by_solver.setdefault(r.solver, []).append(r)
+    print(f"{'solver':<24} {'agree':>7} {'max x error':>12} {'max error/bound':>16}")
+    for name, rs in by_solver.items():
+        ratios = [r.x_error / r.bound for r in rs if r.feasible and r.bound > 0]
+        errs = [r.x_error for r in rs if r.feasible]
+        print(f"{name:<24} {sum(r.ok for r in rs):>3}/{len(rs):<3} "
+              f"{max(errs, default=float('nan')):>12.2e} "
+              f"{max(ratios, default=float('nan')):>16.2e}")
+    bad = [r for r in rows if not r.ok]
+    for r in bad:
+        print(f"DISAGREE {r.solver} on {r.problem}: x error {r.x_error:.3e} (allowed "
+              f"{r.bound:.3e}), found={r.found}, status {r.status}: {r.reason}")
+    print(f"{len(rows) - len(bad)}/{len(rows)} agree")
+    return 1 if bad else 0
+
+
 # --- report, export, solvers (engineer F) ----------------------------------------------------
 def _add_report(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="write report.md and PNG plots from a results folder")
@@ -142,7 +258,7 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
 
 
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_report, _add_export, _add_solvers,
+    _add_run, _add_check, _add_report, _add_export, _add_solvers,
 ]
 
 

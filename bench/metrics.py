@@ -199,3 +199,44 @@ def residual_gm(residuals: Iterable[float], tol: float, cap: float = 1e3) -> flo
     r = np.asarray(list(residuals), dtype=float)
     r = np.where(np.isfinite(r), r, cap)
     return shifted_geometric_mean(np.clip(r, tol, cap), shift=0.0)
+
+
+# --- agreement with the exact solution -----------------------------------------------------
+def _free_sigma(J: np.ndarray, free: np.ndarray) -> float:
+    """Smallest of the n singular values of J's free columns (0 when they span less than R^n)."""
+    if free.sum() < J.shape[0]:
+        return 0.0
+    return float(np.linalg.svd(J[:, free], compute_uv=False)[-1])
+
+
+def x_tolerance(qp: CoopQP, x_star: np.ndarray, tol: float) -> float:
+    """How far from the exact x* an answer with primal and dual residuals <= tol may lie.
+
+    Per arm, such an x is the exact solution of QP (5) with v_d moved by r_p (|r_p|_inf <= tol)
+    and a linear term r_d added to the cost (|r_d|_inf <= tol). With the active set of x* held,
+    the solution moves by J_F^+ r_p in v_d (F: the free joints) and by at most |r_d|_2 in the
+    linear term (a projection is 1-Lipschitz), so
+
+        |x_i - x_i*|_inf <= tol (sqrt(m_i) + sqrt(n) / sigma_n(J_F)).
+
+    Joints within that distance of a bound may change state, so F excludes them (a smaller F
+    only lowers sigma_n: the bound stays valid). The network (eq. 14) has r_d = 0 by
+    construction and stops at |J_i theta_dot_i - v_d|_inf <= tol, which this covers. A
+    rounding floor N eps_mach max(1, |x*|_inf) / sigma_n is added for the reference itself.
+    """
+    worst = 0.0
+    for J, xs, lo, hi in zip(qp.jacobians, qp.split(x_star), qp.lower, qp.upper, strict=True):
+        n, m = J.shape
+        gap = np.minimum(xs - lo, hi - xs)
+        sigma = _free_sigma(J, gap > 0)
+        if sigma > 0:
+            reach = tol * (np.sqrt(m) + np.sqrt(n) / sigma)
+            narrow = _free_sigma(J, gap > reach)
+            sigma = narrow if narrow > 0 else sigma
+        if sigma == 0:  # degenerate free set: fall back on the whole arm's conditioning
+            sigma = float(np.linalg.svd(J, compute_uv=False)[-1])
+        if sigma == 0:  # J_i itself is rank-deficient: no finite bound holds
+            return math.inf
+        rounding = qp.size * np.finfo(float).eps * max(1.0, float(np.max(np.abs(xs))))
+        worst = max(worst, float(tol * np.sqrt(m) + (tol * np.sqrt(n) + rounding) / sigma))
+    return worst

@@ -1,0 +1,526 @@
+"""The benchmark grid: scenario x k x m x solver x preset x mode -> one CSV row per solve.
+
+Timing protocol (issue 4): each (problem set, solver, preset, mode) is warmed up once on its
+first problem (JIT compilation, caches), then every problem is solved `repeats` times with
+garbage collection off and BLAS at one thread; the row keeps the median wall time (`runtime`),
+the median of the solver's own build_time and solve_time, and the p95 of solve_time.
+
+Modes: `cold` solves each QP alone with a fresh solver and warm=None; `warm` walks the problem
+set in trajectory order with one solver, each solve warm-started from the previous Result (the
+real-time use of the paper's Section 5).
+
+Rows are appended as they finish, one whole line per write, flushed and fsynced, so a run that
+is interrupted loses no finished row, and `resume=True` skips the rows already there. Faults
+(an exception, a garbage x, a solve past the time limit) become rows with a status and a reason.
+"""
+
+from __future__ import annotations
+
+import csv
+import gc
+import io
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
+
+import solvers
+from bench import metrics
+from bench.problem import CoopQP
+from solvers.base import PRESETS, Result, Solver
+
+CSV_NAME = "results.csv"
+META_NAME = "meta.json"
+
+#: qpbenchmark's columns, then ours, then extras (issue 4); the order is the file's.
+COLUMNS = (
+    "problem", "solver", "settings", "runtime", "found",
+    "primal_residual", "dual_residual", "duality_gap",
+    "scenario", "k", "m", "mode", "build_time", "solve_time", "solve_time_p95", "iterations",
+    "time_eps", "latency", "optimality_gap", "x_error", "bound_violation", "status",
+    "success", "found_disagrees", "feasible", "duals", "reason",
+)
+KEY = ("problem", "solver", "settings", "mode")
+MODES = ("cold", "warm")
+PAPER_TASKS = ("transport", "tracking")
+K_SWEEP = (1, 2, 4, 8, 16, 32, 64)
+M_SWEEP = (4, 6, 7, 10, 15, 20, 30)
+SWEEP_M, SWEEP_K = 6, 2  # the k sweep runs at m = 6, the m sweep at k = 2
+#: Solvers that exist for the harness and tests, never part of a default grid.
+HARNESS_ONLY = frozenset({"null"})
+#: Reference solvers skipped by default (their rows would compare the reference with itself).
+REFERENCE = frozenset({"exact"})
+
+
+# --- the harness solver --------------------------------------------------------------------
+class NullSolver(Solver):
+    """Returns zeros at once: its runtime is the harness's own overhead per solve."""
+
+    name = "null"
+
+    def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
+        return Result(x=np.zeros(qp.size), found=False, status="error",
+                      extras={"reason": "null solver: measures harness overhead only"})
+
+
+solvers.register("null", NullSolver)
+
+
+# --- configuration -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SetSpec:
+    """One problem set of the grid: a scenario, and k and m for the random teams."""
+
+    scenario: str
+    k: int | None = None
+    m: int | tuple[int, ...] | None = None
+
+    @property
+    def label(self) -> str:
+        if self.k is None and self.m is None:
+            return self.scenario
+        m = self.m if isinstance(self.m, int) or self.m is None else "-".join(map(str, self.m))
+        return f"{self.scenario}-k{self.k}-m{m}"
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What to run. `solvers=None` means every available solver but the harness-only ones and
+    the exact reference. `ks`/`ms` set the random-team sweeps (see `sets`)."""
+
+    scenarios: tuple[str, ...] = PAPER_TASKS + ("random",)
+    ks: tuple[int, ...] | None = None
+    ms: tuple[int | tuple[int, ...], ...] | None = None
+    solvers: tuple[str, ...] | None = None
+    presets: tuple[str, ...] = tuple(PRESETS)
+    modes: tuple[str, ...] = MODES
+    count: int = 4
+    repeats: int = 3
+    time_limit_s: float = 1.0
+    period_s: float = 0.01
+    seed: int = 0
+    solver_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name, value in (("count", self.count), ("repeats", self.repeats)):
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+        if not (self.time_limit_s > 0 and math.isfinite(self.time_limit_s)):
+            raise ValueError(f"time_limit_s must be positive and finite, got {self.time_limit_s}.")
+        bad = [m for m in self.modes if m not in MODES]
+        if bad:
+            raise ValueError(f"unknown mode(s) {bad}; choose from {', '.join(MODES)}.")
+        for p in self.presets:
+            solvers.get_preset(p)
+
+    def sets(self) -> list[SetSpec]:
+        """The problem sets: each paper task once (its own k and m); for `random`, the k sweep
+        at m = 6 and the m sweep at k = 2 by default, only the sweep given when one of ks/ms is
+        given, and their cross product when both are."""
+        out: list[SetSpec] = []
+        for name in self.scenarios:
+            if name != "random":
+                out.append(SetSpec(name))
+                continue
+            if self.ks is None and self.ms is None:
+                pairs = [(k, SWEEP_M) for k in K_SWEEP] + [(SWEEP_K, m) for m in M_SWEEP]
+            else:
+                pairs = [(k, m) for k in (self.ks or (SWEEP_K,)) for m in (self.ms or (SWEEP_M,))]
+            out.extend(SetSpec("random", k, m) for k, m in dict.fromkeys(pairs))
+        return out
+
+    def solver_names(self) -> list[str]:
+        if self.solvers is not None:
+            names = list(self.solvers)
+            known = solvers.available()
+            bad = [n for n in names if n not in known]
+            if bad:
+                raise ValueError(f"unknown solver(s) {', '.join(bad)}; available: "
+                                 f"{', '.join(known)}.")
+            return names
+        return [n for n in solvers.available() if n not in HARNESS_ONLY | REFERENCE]
+
+    def planned_solves(self) -> int:
+        """Solver calls the run will make (warm-up included), for the estimate."""
+        per_set = len(self.solver_names()) * len(self.presets) * len(self.modes)
+        return len(self.sets()) * per_set * (self.count * self.repeats + 1)
+
+
+QUICK = RunConfig(scenarios=PAPER_TASKS + ("random",), ks=(2, 8), ms=(6,), count=2, repeats=1,
+                  presets=("mid",))
+
+
+def load_config(path: str | os.PathLike, base: RunConfig | None = None) -> RunConfig:
+    """A RunConfig from a TOML file whose keys are RunConfig's fields (e.g. `ks = [1, 2]`,
+    `ms = [6, [4, 6, 7]]`, `solvers = ["osqp"]`, `[solver_options.dualnet] step = 0.5`)."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path} is not valid TOML: {exc}.") from None
+    allowed = {f for f in RunConfig.__dataclass_fields__}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ValueError(f"unknown key(s) {unknown} in {path}; accepted: {sorted(allowed)}.")
+    conv = {key: (tuple(tuple(v) if isinstance(v, list) else v for v in val)
+                  if isinstance(val, list) else val) for key, val in data.items()}
+    return replace(base or RunConfig(), **conv)
+
+
+# --- problem sets --------------------------------------------------------------------------
+def build_set(spec: SetSpec, cfg: RunConfig):
+    """The generator's problem set for one grid point (bench.generator.problem_set)."""
+    from bench.generator import problem_set
+    from bench.scenarios import make_scenario
+
+    scenario = make_scenario(spec.scenario, k=spec.k, m=spec.m, seed=cfg.seed)
+    return problem_set(scenario, period_s=cfg.period_s, count=cfg.count, seed=cfg.seed)
+
+
+def m_label(qp: CoopQP) -> str:
+    """Joints per arm as one field: `6`, or `4-6-7` for a heterogeneous team."""
+    ms = qp.ms
+    return str(ms[0]) if len(set(ms)) == 1 else "-".join(map(str, ms))
+
+
+# --- one measured solve ---------------------------------------------------------------------
+@dataclass
+class Timing:
+    """The last Result of a problem's repeats and the times of all of them."""
+
+    result: Result
+    wall: list[float]
+    build: list[float]
+    solve: list[float]
+    reason: str = ""
+
+
+def timed_solve(solver: Solver | Callable[[], Solver], qp: CoopQP, warm: Result | None,
+                repeats: int, time_limit_s: float) -> Timing:
+    """Solve `qp` `repeats` times with gc off and record each wall time. `solver` may be a
+    factory, called before each repeat outside the timed section (cold mode: a fresh solver
+    each time). A solver that raises gives a failure Result with the reason; one that runs
+    past the limit stops repeating and its Result is marked time_limit.
+
+    Everything a solve needs is in the arguments, so this can run in a worker process.
+    """
+    wall, build, solve = [], [], []
+    result = Result.failure("error", "no solve ran")
+    for _ in range(repeats):
+        instance = solver if isinstance(solver, Solver) else solver()
+        gc.disable()
+        try:
+            t0 = time.perf_counter()
+            try:
+                result = instance.solve(qp, warm)
+            except Exception as exc:  # a fault is a row, not a dead run
+                result = Result.failure("error", f"{type(exc).__name__}: {exc}")
+            elapsed = time.perf_counter() - t0
+        finally:
+            gc.enable()
+        wall.append(elapsed)
+        build.append(float(result.build_time))
+        solve.append(float(result.solve_time))
+        if elapsed > time_limit_s:
+            reason = f"ran {elapsed:.3g} s, past the {time_limit_s:g} s limit"
+            result = replace(result, found=False, status="time_limit",
+                             extras={**result.extras, "reason": reason})
+            break
+    reason = str(result.extras.get("reason", "")) if not result.found else ""
+    return Timing(result, wall, build, solve, reason)
+
+
+def _extra(result: Result, key: str) -> float:
+    value = result.extras.get(key)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def make_row(problem: str, spec_scenario: str, item, solver_name: str, preset: str, mode: str,
+             timing: Timing) -> dict[str, Any]:
+    """One CSV row: the metrics of the last Result, the medians and p95 of the repeats."""
+    qp, result = item.qp, timing.result
+    feasible = item.solution is not None
+    m = metrics.evaluate(qp, result, item.solution, preset)
+    reason = timing.reason
+    if result.x is not None and metrics.usable_x(qp, result.x) is None:
+        reason = (reason + "; " if reason else "") + "x has the wrong size or NaN/inf entries"
+    return {
+        "problem": problem, "solver": solver_name, "settings": preset,
+        "runtime": float(np.median(timing.wall)), "found": bool(result.found),
+        "primal_residual": m.primal_residual, "dual_residual": m.dual_residual,
+        "duality_gap": m.duality_gap, "scenario": spec_scenario, "k": qp.k, "m": m_label(qp),
+        "mode": mode, "build_time": float(np.median(timing.build)),
+        "solve_time": float(np.median(timing.solve)),
+        "solve_time_p95": float(np.percentile(timing.solve, 95)),
+        "iterations": int(result.iterations), "time_eps": _extra(result, "time_eps"),
+        "latency": _extra(result, "latency"), "optimality_gap": m.optimality_gap,
+        "x_error": m.x_error, "bound_violation": m.bound_violation, "status": result.status,
+        "success": metrics.is_success(result.found, m, preset, feasible),
+        "found_disagrees": metrics.found_disagrees(result.found, m, preset, feasible),
+        "feasible": feasible, "duals": m.duals, "reason": reason.replace("\n", " "),
+    }
+
+
+# --- the results file ----------------------------------------------------------------------
+class RowWriter:
+    """Appends rows to the CSV, one whole line per write, flushed and fsynced."""
+
+    def __init__(self, path: Path, resume: bool) -> None:
+        self.path = path
+        self.done: set[tuple[str, ...]] = read_done(path) if resume and path.exists() else set()
+        fresh = not (resume and path.exists())
+        self._file = open(path, "w" if fresh else "a", newline="", encoding="utf-8")
+        if fresh:
+            self._write(COLUMNS)
+
+    def _write(self, values: Iterable[Any]) -> None:
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="\n").writerow(values)
+        self._file.write(buf.getvalue())
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def write(self, row: dict[str, Any]) -> None:
+        self._write(row[c] for c in COLUMNS)
+        self.done.add(tuple(str(row[c]) for c in KEY))
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def read_done(path: Path) -> set[tuple[str, ...]]:
+    """Keys of the finished rows of a results CSV; refuses a file of another layout or one
+    cut off mid-line (rather than merging into it silently)."""
+    text = path.read_text(encoding="utf-8")
+    if text and not text.endswith("\n"):
+        raise ValueError(f"{path} ends in a partial line (an interrupted write?); remove that "
+                         "line or start a fresh run without --resume.")
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows or tuple(rows[0]) != COLUMNS:
+        raise ValueError(f"{path} does not have the results header of this version; "
+                         "resume only a CSV written by `dualnet-bench run`.")
+    bad = [i + 1 for i, r in enumerate(rows[1:], start=1) if len(r) != len(COLUMNS)]
+    if bad:
+        raise ValueError(f"{path} has malformed rows at line(s) {bad[:5]}; cannot resume it.")
+    index = [COLUMNS.index(c) for c in KEY]
+    return {tuple(r[i] for i in index) for r in rows[1:]}
+
+
+# --- the machine ---------------------------------------------------------------------------
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_meta() -> dict[str, Any]:
+    """CPU, cores, OS, Python and library versions, stored beside the CSV."""
+    import importlib.metadata as md
+
+    libs = {}
+    for dist in ("numpy", "scipy", "qpsolvers", "osqp", "proxsuite", "clarabel", "cvxpy",
+                 "numba", "pin", "daqp", "quadprog", "piqp", "highspy", "scs"):
+        try:
+            libs[dist] = md.version(dist)
+        except md.PackageNotFoundError:
+            continue
+    return {"cpu": cpu_model(), "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "libraries": libs}
+
+
+# --- the run -------------------------------------------------------------------------------
+@dataclass
+class RunSummary:
+    rows: int
+    skipped: int
+    csv: Path
+    meta: Path
+    wall_s: float
+
+
+def _jobs(cfg: RunConfig, names: Sequence[str]) -> Iterator[tuple[str, str, str]]:
+    for name in names:
+        for preset in cfg.presets:
+            for mode in cfg.modes:
+                yield name, preset, mode
+
+
+def _run_job(pset, spec: SetSpec, name: str, preset: str, mode: str, cfg: RunConfig,
+             done: set[tuple[str, ...]]) -> Iterator[dict[str, Any]]:
+    """Rows of one (problem set, solver, preset, mode), after one untimed warm-up solve."""
+    problems = [item.name for item in pset]
+    if all((p, name, preset, mode) in done for p in problems):
+        return
+    options = cfg.solver_options.get(name, {})
+    factory = lambda: solvers.make(name, preset, **options)  # noqa: E731
+    warm_solver = factory() if mode == "warm" else None
+    timed_solve(warm_solver or factory, pset[0].qp, None, 1, cfg.time_limit_s)  # warm-up
+    if mode == "warm":
+        warm_solver = factory()  # the warm-up must not seed the trajectory's first solve
+    previous: Result | None = None
+    for problem, item in zip(problems, pset, strict=True):
+        if (problem, name, preset, mode) in done:
+            previous = None  # the chain is broken: the next solve starts cold
+            continue
+        if mode == "warm":
+            timing = timed_solve(warm_solver, item.qp, previous, cfg.repeats, cfg.time_limit_s)
+            previous = timing.result
+        else:
+            timing = timed_solve(factory, item.qp, None, cfg.repeats, cfg.time_limit_s)
+        yield make_row(problem, spec.scenario, item, name, preset, mode, timing)
+
+
+def harness_overhead(psets: Sequence, repeats: int = 20) -> dict[str, float]:
+    """Median and p95 wall time of the null solver: the floor under every runtime."""
+    walls: list[float] = []
+    for pset in psets:
+        walls += timed_solve(NullSolver(), pset[0].qp, None, repeats, math.inf).wall
+    return {"median_s": float(np.median(walls)), "p95_s": float(np.percentile(walls, 95))}
+
+
+def run(cfg: RunConfig, out: str | os.PathLike, resume: bool = False,
+        progress: Callable[[int], None] | None = None,
+        on_start: Callable[[int], None] | None = None) -> RunSummary:
+    """Run the grid into `out`/results.csv (rows as they finish) and `out`/meta.json.
+
+    `on_start(total_jobs)` is called once the plan is known, `progress(1)` after each
+    (problem set, solver, preset, mode); the CLI hangs a progress bar on them.
+    """
+    t_start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = cfg.solver_names()
+    specs = cfg.sets()
+    if resume:
+        _check_same_sets(out / META_NAME, cfg)
+    writer = RowWriter(out / CSV_NAME, resume)
+    skipped = len(writer.done)
+    written = 0
+    if on_start:
+        on_start(len(specs) * len(names) * len(cfg.presets) * len(cfg.modes))
+    psets = []
+    try:
+        with threadpool_limits(1):
+            for spec in specs:
+                pset = build_set(spec, cfg)
+                psets.append(pset)
+                gc.collect()
+                gc.freeze()  # long-lived objects out of the way: later collections stay short
+                for name, preset, mode in _jobs(cfg, names):
+                    for row in _run_job(pset, spec, name, preset, mode, cfg, writer.done):
+                        writer.write(row)
+                        written += 1
+                    if progress:
+                        progress(1)
+            overhead = harness_overhead(psets) if psets else {}
+            blas = threadpool_info()
+    finally:
+        writer.close()
+        gc.unfreeze()
+    meta_path = out / META_NAME
+    meta = {
+        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "machine": machine_meta(),
+        "blas_threads": [{k: v for k, v in lib.items() if k in ("internal_api", "num_threads",
+                                                                "version")} for lib in blas],
+        "solvers": {n: _versions(n) for n in names}, "config": _config_dict(cfg),
+        "harness_overhead": overhead, "sets": [s.label for s in specs],
+        "rows": written + skipped, "wall_s": time.perf_counter() - t_start,
+    }
+    meta_path.write_text(json.dumps(meta, indent=2, default=str) + "\n", encoding="utf-8")
+    return RunSummary(written, skipped, out / CSV_NAME, meta_path, meta["wall_s"])
+
+
+def _check_same_sets(meta_path: Path, cfg: RunConfig) -> None:
+    """Refuse to resume a run whose problems were generated differently (same names, other
+    QPs): count, period and seed must match the stored run's."""
+    if not meta_path.exists():
+        return
+    try:
+        old = json.loads(meta_path.read_text(encoding="utf-8"))["config"]
+    except (ValueError, KeyError, TypeError):
+        raise ValueError(f"{meta_path} is not a run's meta JSON; cannot resume.") from None
+    for key in ("count", "period_s", "seed"):
+        if old.get(key) != getattr(cfg, key):
+            raise ValueError(f"cannot resume: the stored run used {key} = {old.get(key)!r}, "
+                             f"this one {getattr(cfg, key)!r}; use the same value or a new --out.")
+
+
+def _versions(name: str) -> dict[str, str]:
+    try:
+        return dict(solvers.make(name, "mid").versions())
+    except Exception as exc:  # versions are information, never a reason to lose a run
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
+def _config_dict(cfg: RunConfig) -> dict[str, Any]:
+    return {**asdict(cfg), "sets": [s.label for s in cfg.sets()]}
+
+
+# --- `dualnet-bench check` -----------------------------------------------------------------
+@dataclass(frozen=True)
+class Agreement:
+    """One solver on one committed problem: does it reproduce the stored exact answer?"""
+
+    solver: str
+    problem: str
+    ok: bool
+    found: bool
+    feasible: bool
+    x_error: float
+    bound: float
+    status: str
+    reason: str
+
+
+def agreement(name: str, item, preset: str = "high") -> Agreement:
+    """Solve one item cold; agreement means found with |x - x*|_inf within
+    metrics.x_tolerance at the solver's own tolerance, or found=False on an infeasible item."""
+    solver = solvers.make(name, preset)
+    result = timed_solve(solver, item.qp, None, 1, math.inf).result
+    feasible = item.solution is not None
+    reason = str(result.extras.get("reason", ""))
+    if not feasible:
+        ok = not result.found
+        return Agreement(name, item.name, ok, result.found, False, math.nan, math.nan,
+                         result.status, "" if ok else "claims a solution of an infeasible QP")
+    x = metrics.usable_x(item.qp, result.x)
+    tol = getattr(solver, "tol", solver.tolerance.eps_abs)  # the network's own stopping tol
+    bound = metrics.x_tolerance(item.qp, item.solution, float(tol))
+    err = math.inf if x is None else float(np.max(np.abs(x - item.solution)))
+    ok = bool(result.found and err <= bound)
+    if not ok and not reason:
+        reason = "not found" if not result.found else "x differs from the exact solution"
+    return Agreement(name, item.name, ok, bool(result.found), True, err, bound, result.status,
+                     "" if ok else reason)
+
+
+def check_agreement(names: Sequence[str] | None = None, preset: str = "high",
+                    pset=None) -> list[Agreement]:
+    """Every solver (default: all available but the harness-only ones) on every item of the
+    committed agreement set (bench.generator.agreement_set)."""
+    if pset is None:
+        from bench.generator import agreement_set
+
+        pset = agreement_set()
+    cfg = RunConfig(solvers=tuple(names) if names is not None else None)
+    chosen = cfg.solver_names() if names is not None else [
+        n for n in solvers.available() if n not in HARNESS_ONLY]
+    with threadpool_limits(1):
+        return [agreement(name, item, preset) for name in chosen for item in pset]
