@@ -13,7 +13,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 bench: $(STAMP)
-	$(BIN)/dualnet-bench problems
+	$(BIN)/dualnet-bench run --out results
+	$(BIN)/dualnet-bench report results/
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
