@@ -28,8 +28,15 @@ RK4_STEP = 2.5  # alpha * L for RK4; its stability interval on the negative axis
 @njit(cache=True)
 def _eig_extremes(J):
     """(largest, smallest) eigenvalue of J J^T: closed form for n = 3 (Smith 1961)."""
-    G = J @ J.T
-    n = G.shape[0]
+    n, m = J.shape
+    G = np.empty((n, n))  # by hand: numba's J @ J.T goes through BLAS, slow at this size
+    for a in range(n):
+        for b in range(a, n):
+            acc = 0.0
+            for j in range(m):
+                acc += J[a, j] * J[b, j]
+            G[a, b] = acc
+            G[b, a] = acc
     if n != 3:
         w = np.linalg.eigvalsh(G)
         return w[-1], max(w[0], 0.0)
@@ -62,9 +69,71 @@ def default_step(J, rk4):
 
 
 @njit(cache=True)
+def _field3_scalar(J, v, lo, hi, l0, l1, l2, theta):
+    """`field` for n = 3 on a state in registers, one pass over the joints.
+
+    Two partial sums per row (even, odd joints) halve the chain of dependent additions; the
+    order differs from numpy's only by rounding.
+    """
+    m = J.shape[1]
+    a0 = b0 = c0 = a1 = b1 = c1 = 0.0
+    for j in range(0, m - 1, 2):
+        a, b, c = J[0, j], J[1, j], J[2, j]
+        t = min(max(-(a * l0 + b * l1 + c * l2), lo[j]), hi[j])
+        theta[j] = t
+        a0 += a * t
+        b0 += b * t
+        c0 += c * t
+        a, b, c = J[0, j + 1], J[1, j + 1], J[2, j + 1]
+        t = min(max(-(a * l0 + b * l1 + c * l2), lo[j + 1]), hi[j + 1])
+        theta[j + 1] = t
+        a1 += a * t
+        b1 += b * t
+        c1 += c * t
+    if m % 2:
+        j = m - 1
+        a, b, c = J[0, j], J[1, j], J[2, j]
+        t = min(max(-(a * l0 + b * l1 + c * l2), lo[j]), hi[j])
+        theta[j] = t
+        a0 += a * t
+        b0 += b * t
+        c0 += c * t
+    return (a0 + a1) - v[0], (b0 + b1) - v[1], (c0 + c1) - v[2]
+
+
+@njit(cache=True)
+def _euler3(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
+    """`euler` for n = 3 with the state in registers (the common case: position control)."""
+    l0, l1, l2 = lam[0], lam[1], lam[2]
+    r = np.empty(3)
+    it, code = 0, MAX_ITER
+    while True:
+        r0, r1, r2 = _field3_scalar(J, v, lo, hi, l0, l1, l2, theta)
+        if max(abs(r0), abs(r1), abs(r2)) <= tol:
+            code = OPTIMAL
+            break
+        if it % CERT_EVERY == CERT_EVERY - 1:
+            r[0], r[1], r[2] = r0, r1, r2
+            if certifies_infeasible(J, v, lo, hi, r):
+                code = INFEASIBLE
+                break
+        if it >= max_iter:
+            break
+        l0 += alpha * r0
+        l1 += alpha * r1
+        l2 += alpha * r2
+        it += 1
+    lam[0], lam[1], lam[2] = l0, l1, l2
+    return it, code
+
+
+@njit(cache=True)
 def field(J, v, lo, hi, lam, theta, r):
     """theta = g(-J^T lam) (eqs. 8, 14b), r = J theta - v (eq. 14a); returns |r|_inf."""
     n, m = J.shape
+    if n == 3:
+        r[0], r[1], r[2] = _field3_scalar(J, v, lo, hi, lam[0], lam[1], lam[2], theta)
+        return max(abs(r[0]), abs(r[1]), abs(r[2]))
     for j in range(m):
         s = 0.0
         for i in range(n):
@@ -102,9 +171,11 @@ def certifies_infeasible(J, v, lo, hi, r):
 def euler(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
     """Forward Euler, the discrete-time network: lam += alpha (J g(-J^T lam) - v)."""
     n = J.shape[0]
-    r = np.empty(n)
     if alpha <= 0.0:
         alpha = default_step(J, False)
+    if n == 3:
+        return _euler3(J, v, lo, hi, lam, theta, tol, alpha, max_iter)
+    r = np.empty(n)
     it = 0
     while True:
         worst = field(J, v, lo, hi, lam, theta, r)
