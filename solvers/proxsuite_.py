@@ -7,11 +7,12 @@ eta_minus <= x <= eta_plus (`box_constraints=True`, so no inequality rows). Prox
 "proxsuite" solves the stacked team QP; "proxsuite-modules" keeps one ProxQP per arm, the
 decentralised split of Remark 2 that the network (eq. 14) also uses.
 
-Warm start (option warm_mode): "vectors" (default) passes the previous answer's x, y, z_box
-(InitialGuess.WARM_START); "previous" resumes ProxQP's own last state
-(WARM_START_WITH_PREVIOUS_RESULT, which also keeps its penalty parameters). Along a slowly
-varying sequence of QPs with new J, "previous" took more iterations than a cold start and
-"vectors" about half (tests/test_agreement.py::_trajectory, 40 steps at `mid`: 91, 56, 29).
+Warm start (option warm_mode): "previous" (default) resumes ProxQP's own last state
+(WARM_START_WITH_PREVIOUS_RESULT, penalty parameters included); "vectors" passes the previous
+answer's x and y (WARM_START; ProxQP 0.8 takes no box duals there). A cold solve uses ProxQP's
+default EQUALITY_CONSTRAINED_INITIAL_GUESS, which on these QPs (few active bounds) is already
+close: along 40 slowly varying QPs at `mid` (tests/test_agreement.py::_trajectory) the total
+iterations were previous 91, vectors 88, cold 56. Warm starting does not pay here.
 """
 
 from __future__ import annotations
@@ -55,14 +56,16 @@ class _Workspace:
             if not self.fresh:
                 s.update(A=qp.A(), b=qp.b, l_box=qp.lb, u_box=qp.ub)
             self.fresh = False
-            x0, y0, z0 = warm_parts(warm, qp)
+            x0, y0, _ = warm_parts(warm, qp)
         with Timer() as run:
             if self.resume and warm is not None and warm is self.last:
                 s.settings.initial_guess = _GUESS.WARM_START_WITH_PREVIOUS_RESULT
                 s.solve()
-            elif x0 is not None:  # warm start from the previous answer's x, y, z_box
+            elif x0 is not None:  # warm start from the previous answer's x and y
                 s.settings.initial_guess = _GUESS.WARM_START
-                s.solve(x0, y0, z0)
+                # ProxQP 0.8 takes only inequality-row duals here (none: n_in = 0), not the
+                # box ones; an empty array crashes it, None is accepted.
+                s.solve(x0, y0, None)
             else:  # cold: ProxQP's default first guess, whatever it solved before
                 s.settings.initial_guess = _GUESS.EQUALITY_CONSTRAINED_INITIAL_GUESS
                 s.solve()
@@ -89,7 +92,7 @@ class ProxSuiteSolver(Solver):
     def __init__(self, preset="mid", **options: Any) -> None:
         super().__init__(preset, **options)
         opts = dict(self.options)
-        warm_mode = opts.pop("warm_mode", "vectors")
+        warm_mode = opts.pop("warm_mode", "previous")
         if warm_mode not in ("vectors", "previous"):
             raise ValueError(
                 f"proxsuite warm_mode must be 'vectors' or 'previous', got {warm_mode!r}.")
