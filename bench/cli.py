@@ -204,10 +204,11 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
                        help="export a committed problem set")
     p.add_argument("--k", type=positive_int, help="arms (random scenario)")
     p.add_argument("--m", type=_m_spec, help="joints per arm: 6, or 4-6-7 (random scenario)")
-    p.add_argument("--count", type=positive_int, default=100, help="problems (default 100)")
-    p.add_argument("--period-s", type=positive_float, default=0.01,
-                   help="sample period along the trajectory, s (default 0.01)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--count", type=positive_int,
+                   help="problems (default: as `dualnet-bench run`)")
+    p.add_argument("--period-s", type=positive_float,
+                   help="sample period along the trajectory, s (default: as `dualnet-bench run`)")
+    p.add_argument("--seed", type=int, help="scenario seed (default: as `dualnet-bench run`)")
     p.add_argument("--module", default="dualnet_bench",
                    help="name of the test-set module (default dualnet_bench)")
     p.add_argument("--time-limit-s", type=positive_float, default=10.0,
@@ -219,14 +220,20 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from bench import generator
     from bench.export import export_problem_set
 
+    given = {key: getattr(args, key) for key in ("k", "m", "count", "period_s", "seed")
+             if getattr(args, key) is not None}
     if args.named_set:
-        if args.k is not None or args.m is not None:
-            raise UserError("--k and --m choose a generated set; they do not apply to --set.")
+        if given:
+            flags = ", ".join("--" + key.replace("_", "-") for key in given)
+            raise UserError(f"{flags} apply only to a generated set (--scenario), not to --set.")
         pset = generator.agreement_set()
-    else:
-        kw = {key: val for key, val in (("k", args.k), ("m", args.m)) if val is not None}
-        pset = generator.problem_set(args.scenario, period_s=args.period_s, count=args.count,
-                                     seed=args.seed, **kw)
+    else:  # exactly the set `dualnet-bench run` solves at this grid point
+        from bench import runner
+
+        cfg = runner.RunConfig(**{key: given[key] for key in ("count", "period_s", "seed")
+                                  if key in given})
+        m = tuple(args.m) if isinstance(args.m, list) else args.m
+        pset = runner.build_set(runner.SetSpec(args.scenario, args.k, m), cfg)
     meta = {"scenario": pset.scenario, "period_s": pset.period_s, **pset.meta}
     done = export_problem_set(pset, args.out, module_name=args.module, meta=meta,
                               time_limit_s=args.time_limit_s)
