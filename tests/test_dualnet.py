@@ -102,12 +102,12 @@ def test_duals_follow_eq9_and_the_sign_convention():
 def test_numpy_and_compiled_euler_agree_to_1e12():
     for qp, _ in active_qps(3) + [(random_qp(s), None) for s in range(3)]:
         for J, lo, hi in zip(qp.jacobians, qp.lower, qp.upper, strict=True):
-            for max_iter in (7, 50, 400):  # a fixed number of steps: same trajectory
+            for max_iter in (7, 50, 400):  # tol -1: exactly max_iter steps, same trajectory
                 a_lam, b_lam = np.zeros(qp.n), np.zeros(qp.n)
                 a_th, b_th = np.empty(J.shape[1]), np.empty(J.shape[1])
                 alpha = default_step(J)
-                a = kernels.euler(J, qp.v_d, lo, hi, a_lam, a_th, 0.0, alpha, max_iter)
-                b = euler_numpy(J, qp.v_d, lo, hi, b_lam, b_th, 0.0, alpha, max_iter)
+                a = kernels.euler(J, qp.v_d, lo, hi, a_lam, a_th, -1.0, alpha, max_iter)
+                b = euler_numpy(J, qp.v_d, lo, hi, b_lam, b_th, -1.0, alpha, max_iter)
                 assert a == b
                 np.testing.assert_allclose(a_lam, b_lam, rtol=0, atol=1e-12)
                 np.testing.assert_allclose(a_th, b_th, rtol=0, atol=1e-12)
