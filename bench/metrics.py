@@ -206,7 +206,8 @@ def _free_sigma(J: np.ndarray, free: np.ndarray) -> float:
     """Smallest of the n singular values of J's free columns (0 when they span less than R^n)."""
     if free.sum() < J.shape[0]:
         return 0.0
-    return float(np.linalg.svd(J[:, free], compute_uv=False)[-1])
+    s = np.linalg.svd(J[:, free], compute_uv=False)
+    return float(s[-1]) if s[-1] > s[0] * max(J.shape) * np.finfo(float).eps else 0.0
 
 
 def x_tolerance(qp: CoopQP, x_star: np.ndarray, tol: float) -> float:
@@ -234,7 +235,7 @@ def x_tolerance(qp: CoopQP, x_star: np.ndarray, tol: float) -> float:
             narrow = _free_sigma(J, gap > reach)
             sigma = narrow if narrow > 0 else sigma
         if sigma == 0:  # degenerate free set: fall back on the whole arm's conditioning
-            sigma = float(np.linalg.svd(J, compute_uv=False)[-1])
+            sigma = _free_sigma(J, np.ones(m, dtype=bool))
         if sigma == 0:  # J_i itself is rank-deficient: no finite bound holds
             return math.inf
         rounding = qp.size * np.finfo(float).eps * max(1.0, float(np.max(np.abs(xs))))

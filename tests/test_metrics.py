@@ -138,3 +138,22 @@ def test_residuals_are_floored_at_the_tolerance():
     # 1e-15 counts as 1e-9: sqrt(1e-9 * 1e-3) = 1e-6
     assert metrics.residual_gm([1e-15, 1e-3], tol=1e-9) == pytest.approx(1e-6)
     assert metrics.residual_gm([math.inf, 1e3], tol=1e-9, cap=1e3) == pytest.approx(1e3)
+
+
+def test_x_tolerance_covers_a_point_with_residuals_at_tol():
+    # J = [1 1], both joints free: sigma_1 = sqrt(2), bound = tol (sqrt 2 + 1/sqrt 2) + rounding
+    tol = 1e-6
+    bound = metrics.x_tolerance(qp(), np.array([0.5, 0.5]), tol)
+    assert bound == pytest.approx(tol * (np.sqrt(2) + 1 / np.sqrt(2)), rel=1e-6)
+    # the exact answer for v_d + tol (equality residual tol, as the network stops) lies inside
+    moved = np.array([0.5, 0.5]) + tol / 2
+    assert np.max(np.abs(moved - 0.5)) <= bound
+    # with x1 at its upper bound only x2 is free: sigma = 1, so the bound grows
+    tight = metrics.x_tolerance(qp(upper=(0.2, 1.0)), np.array([0.2, 0.8]), tol)
+    assert tight == pytest.approx(tol * (np.sqrt(2) + 1.0), rel=1e-6)
+
+
+def test_x_tolerance_is_infinite_for_a_rank_deficient_arm():
+    flat = CoopQP((np.array([[1.0, 1.0], [1.0, 1.0]]),), np.array([1.0, 1.0]),
+                  (np.full(2, -1.0),), (np.ones(2),))
+    assert metrics.x_tolerance(flat, np.array([0.5, 0.5]), 1e-6) == math.inf
