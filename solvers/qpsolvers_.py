@@ -76,11 +76,17 @@ class QpsolversSolver(Solver):
             and np.all(np.isfinite(sol.x))
         return Result(
             x=np.asarray(sol.x, dtype=float) if keep else None, found=status == "optimal",
-            status=status, y=sol.y if keep else None, z_box=sol.z_box if keep else None,
+            status=status, y=_array(sol.y) if keep else None,
+            z_box=_array(sol.z_box) if keep else None,
             iterations=_iterations(sol), build_time=build.elapsed + float(sol.build_time or 0),
             solve_time=float(sol.solve_time or 0.0),
             extras={"backend_status": text} if text else {},
         )
+
+
+def _array(value) -> np.ndarray | None:
+    """A dual as a float array (some backends hand over lists), None if absent."""
+    return None if value is None else np.asarray(value, dtype=float)
 
 
 def _iterations(sol: qpsolvers.Solution) -> int:

@@ -1,0 +1,140 @@
+"""The solver registry and the interface every QP backend keeps (issue 3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import qpsolvers
+
+import solvers
+from bench.problem import CoopQP
+from solvers.base import STATUSES, Result, backend_tolerance, constraint_matrix
+
+BACKENDS = ("osqp", "proxsuite", "proxsuite-modules", "clarabel", "cvxpy", "pinv")
+QP_NAMES = [n for n in solvers.available() if not n.startswith("dualnet")]
+
+
+def _qp(scale: float = 0.5, seed: int = 0, ms: tuple[int, ...] = (6, 7)) -> CoopQP:
+    rng = np.random.default_rng(seed)
+    J = [rng.standard_normal((3, m)) for m in ms]
+    return CoopQP(J, scale * np.array([1.0, -0.5, 0.2]), [-np.ones(m) for m in ms],
+                  [np.ones(m) for m in ms])
+
+
+def test_available_lists_every_backend():
+    names = solvers.available()
+    assert set(BACKENDS) <= set(names)
+    for backend in qpsolvers.available_solvers:
+        assert f"qpsolvers:{backend}" in names
+    assert solvers.unavailable() == {} or all(isinstance(v, str)
+                                              for v in solvers.unavailable().values())
+
+
+def test_unknown_name_lists_the_available_ones():
+    with pytest.raises(ValueError, match="unknown solver 'nope'.*osqp.*qpsolvers:daqp"):
+        solvers.make("nope")
+
+
+def test_unknown_preset_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown preset 'tight'.*low, mid, high"):
+        solvers.make("osqp", "tight")
+
+
+@pytest.mark.parametrize("name", QP_NAMES)
+def test_every_solver_keeps_the_interface(name):
+    solver = solvers.make(name, "mid")
+    versions = solver.versions()
+    assert versions and all(isinstance(k, str) and isinstance(v, str)
+                            for k, v in versions.items())
+    qp = _qp()
+    res = solver.solve(qp)
+    assert isinstance(res, Result) and res.status in STATUSES
+    assert res.found and res.x.shape == (qp.size,)
+    assert res.build_time >= 0 and res.solve_time > 0
+    if res.y is not None:
+        assert res.y.shape == (qp.k * qp.n,) and res.z_box.shape == (qp.size,)
+        # the sign convention of eq. (6a): x + A^T y + z_box = 0
+        assert np.max(np.abs(res.x + qp.A().T @ res.y + res.z_box)) <= 1e-5
+
+
+def test_presets_map_to_backend_options():
+    tol = solvers.get_preset("high")
+    assert backend_tolerance("osqp", tol) == {"eps_abs": 1e-9, "eps_rel": 0.0}
+    assert backend_tolerance("clarabel", tol)["tol_gap_abs"] == 1e-9
+    assert backend_tolerance("proxqp", tol)["check_duality_gap"] is True
+    assert backend_tolerance("quadprog", tol) == {}
+    assert solvers.make("osqp", "low").settings["eps_abs"] == 1e-3
+    assert solvers.make("qpsolvers:piqp", "mid").settings["eps_duality_gap_abs"] == 1e-6
+
+
+def test_options_by_hand_override_the_preset():
+    assert solvers.make("osqp", "high", eps_abs=1e-4).settings["eps_abs"] == 1e-4
+    assert solvers.make("clarabel", "high", tol_feas=1e-5).settings.tol_feas == 1e-5
+    assert solvers.make("proxsuite", "low", eps_abs=1e-7).settings["eps_abs"] == 1e-7
+    assert solvers.make("cvxpy", "mid", backend="osqp").backend == "OSQP"
+
+
+@pytest.mark.parametrize("name, options, match", [
+    ("clarabel", {"tol_nonsense": 1.0}, "clarabel has no setting 'tol_nonsense'"),
+    ("cvxpy", {"backend": "NOPE"}, "CVXPY backend 'NOPE' is not installed"),
+    ("proxsuite", {"warm_mode": "sometimes"}, "warm_mode must be"),
+])
+def test_bad_options_are_clear_errors(name, options, match):
+    with pytest.raises(ValueError, match=match):
+        solvers.make(name, "mid", **options)
+
+
+def test_backend_exception_is_an_error_result(monkeypatch):
+    def boom(*args, **kwargs):
+        raise RuntimeError("backend exploded")
+
+    monkeypatch.setattr(qpsolvers, "solve_problem", boom)
+    res = solvers.make("qpsolvers:daqp").solve(_qp())
+    assert res.status == "error" and not res.found and res.x is None
+    assert "backend exploded" in res.extras["reason"]
+
+
+@pytest.mark.parametrize("name", QP_NAMES)
+def test_infeasible_is_not_found_and_raises_nothing(name):
+    res = solvers.make(name, "mid").solve(_qp(scale=40.0))
+    assert not res.found and res.status != "optimal"
+
+
+@pytest.mark.parametrize("box", [(1.0,), (1.0, -1.0)])
+def test_constraint_matrix_keeps_a_fixed_pattern(box):
+    qp = _qp(ms=(3, 5))
+    sparse_qp = CoopQP([np.where(np.abs(J) < 0.5, 0.0, J) for J in qp.jacobians], qp.v_d,
+                       qp.lower, qp.upper)
+    A, B = constraint_matrix(qp, box), constraint_matrix(sparse_qp, box)
+    dense = np.vstack([sparse_qp.A()] + [s * np.eye(qp.size) for s in box])
+    assert np.array_equal(B.toarray(), dense)
+    assert np.array_equal(A.indices, B.indices) and np.array_equal(A.indptr, B.indptr)
+
+
+@pytest.mark.parametrize("name", ["osqp", "proxsuite", "proxsuite-modules", "clarabel", "cvxpy"])
+def test_reused_workspace_answers_as_a_fresh_one(name):
+    """Set-up is reused per shape; alternating shapes must not mix workspaces up."""
+    reused = solvers.make(name, "high")
+    for seed, ms in enumerate([(6, 7), (4, 5, 6), (6, 7), (4, 5, 6), (6, 7)]):
+        qp = _qp(scale=0.9, seed=seed, ms=ms)
+        a, b = reused.solve(qp), solvers.make(name, "high").solve(qp)
+        assert a.found and b.found
+        assert np.max(np.abs(a.x - b.x)) <= 1e-6
+    assert len(reused._cache) == (2 if name != "proxsuite-modules" else 5)
+
+
+def test_proxsuite_warm_from_vectors_of_another_solver():
+    qp = _qp(scale=1.5)
+    other = solvers.make("osqp", "high").solve(qp)
+    for mode in ("previous", "vectors"):
+        res = solvers.make("proxsuite", "high", warm_mode=mode).solve(qp, warm=other)
+        assert res.found and np.max(np.abs(res.x - other.x)) <= 1e-6
+
+
+def test_pinv_says_when_clipping_breaks_the_task():
+    solver = solvers.make("pinv", "mid")
+    inside = solver.solve(_qp(scale=0.2))
+    assert inside.found and not inside.extras["clipped"]
+    clipped = solver.solve(_qp(scale=3.0))
+    assert clipped.extras["clipped"] and not clipped.found
+    assert clipped.extras["equality_residual"] > 1e-6
