@@ -11,8 +11,8 @@ Warm start (option warm_mode): "previous" (default) resumes ProxQP's own last st
 (WARM_START_WITH_PREVIOUS_RESULT, penalty parameters included); "vectors" passes the previous
 answer's x and y (WARM_START; ProxQP 0.8 takes no box duals there). A cold solve uses ProxQP's
 default EQUALITY_CONSTRAINED_INITIAL_GUESS, which on these QPs (few active bounds) is already
-close: along 40 slowly varying QPs at `mid` (tests/test_agreement.py::_trajectory) the total
-iterations were previous 91, vectors 88, cold 56. Warm starting does not pay here.
+close: along the slowly varying QPs of tests/test_agreement.py::_trajectory both warm modes
+took more ProxQP iterations than cold solves (compare `Result.iterations`).
 """
 
 from __future__ import annotations
