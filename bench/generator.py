@@ -208,21 +208,25 @@ def _m_label(ms: Sequence[int]) -> str:
 
 
 def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 0,
-                **scenario_kw: Any) -> ProblemSet:
-    """The QPs (5) along the scenario's trajectory at t_j = j period_s, j < count.
+                stride: int = 1, **scenario_kw: Any) -> ProblemSet:
+    """The QPs (5) along the scenario's trajectory at t_j = j stride period_s, j < count.
 
     Args:
         scenario: a Scenario, or a name for `bench.scenarios.make_scenario` (with `seed` and
             `scenario_kw`, e.g. k, m, speed_scale, eta).
-        period_s: sample period; the arms move theta += period_s * theta_dot* between items.
+        period_s: control period; the arms move theta += period_s * theta_dot* every period.
         count: number of items.
+        stride: keep every stride-th sample (to span a long task with few items while the arms
+            still move at the fine period).
 
-    Items are named "<scenario>-k<k>-m<m>-<j:04d>" (m joined by "_" for mixed teams).
+    Items are named "<scenario>-k<k>-m<m>-<j:04d>" (m joined by "_" for mixed teams; a random
+    team's seed goes before the index, "random-k4-m6-seed0-0007").
     """
     if not (np.isfinite(period_s) and period_s > 0):
         raise ValueError(f"period_s must be a positive finite time in s, got {period_s}.")
-    if int(count) != count or count < 1:
-        raise ValueError(f"count must be a positive integer, got {count}.")
+    for what, value in (("count", count), ("stride", stride)):
+        if int(value) != value or value < 1:
+            raise ValueError(f"{what} must be a positive integer, got {value}.")
     if isinstance(scenario, str):
         from bench.scenarios import make_scenario
 
@@ -232,26 +236,32 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
                          "the scenario is given by name.")
     q = [np.array(qi, dtype=float) for qi in scenario.q0]
     ms = [qi.size for qi in q]
-    prefix = f"{scenario.name}-k{len(q)}-m{_m_label(ms)}"
+    base, *rest = scenario.name.split("-")
+    prefix = "-".join([base, f"k{len(q)}", f"m{_m_label(ms)}",
+                       *(tok for tok in rest if not tok.startswith("k"))])
     items, warm_y = [], None
-    for j in range(int(count)):
-        t = j * period_s
+    for step in range(int(count) * int(stride) - int(stride) + 1):
+        j, keep = divmod(step, int(stride))
+        t = step * period_s
         qp = scenario.qp(tuple(q), t)
         res = exact_solve(qp, warm_y)
         configs = tuple(qi.copy() for qi in q)
         if res.status == "optimal":
-            items.append(ProblemItem(f"{prefix}-{j:04d}", qp, res.x, configs, t, res.y,
-                                     res.z_box))
+            if keep == 0:
+                items.append(ProblemItem(f"{prefix}-{j:04d}", qp, res.x, configs, t, res.y,
+                                         res.z_box))
             steps, warm_y = qp.split(res.x), res.y
         elif res.status == "infeasible":
-            items.append(ProblemItem(f"{prefix}-{j:04d}", qp, None, configs, t))
+            if keep == 0:
+                items.append(ProblemItem(f"{prefix}-{j:04d}", qp, None, configs, t))
             steps, warm_y = _fallback_step(qp), None
         else:  # the reference failed to certify a feasible QP: no honest item to record
             raise RuntimeError(f"exact reference failed at {prefix} t = {t}: "
                                f"{res.extras.get('reason')}")
         q = [qi + period_s * si for qi, si in zip(q, steps, strict=True)]
     meta = {"scenario": scenario.name, "seed": seed, "count": int(count),
-            "period_s": float(period_s), "ms": ms, **_jsonable(scenario_kw)}
+            "period_s": float(period_s), "stride": int(stride), "ms": ms,
+            **_jsonable(scenario_kw)}
     return ProblemSet(scenario.name, float(period_s), items, meta)
 
 
@@ -267,9 +277,74 @@ def concat_sets(name: str, sets: Sequence[ProblemSet]) -> ProblemSet:
 
 
 AGREEMENT_PATH = "data/agreement.npz"
+#: (scenario, k, m, items) of the agreement set's feasible part, each a benchmark_set.
+AGREEMENT_PARTS = (("transport", None, None, 6), ("tracking", None, None, 6),
+                   ("random", 1, 4, 4), ("random", 2, 6, 4), ("random", 4, 7, 4),
+                   ("random", 3, (4, 6, 7), 4), ("random", 2, (5, 8), 4))
+
+
+def build_agreement_set() -> ProblemSet:
+    """The agreement set: a few items of each AGREEMENT_PARTS benchmark set (active bounds by
+    construction), plus 3 infeasible ones: a random k = 2 team asked to go 100x too fast.
+
+    Rebuild with `dualnet-bench problems --save-agreement bench/data/agreement.npz`.
+    """
+    parts = [benchmark_set(name, k, m, count=count) for name, k, m, count in AGREEMENT_PARTS]
+    parts.append(problem_set("random", period_s=0.01, count=3, k=2, m=6, speed_scale=100.0))
+    return concat_sets("agreement", parts)
 
 
 def agreement_set() -> ProblemSet:
     """The small fixed set committed at bench/data/agreement.npz (see build_agreement_set)."""
     with resources.as_file(resources.files("bench") / AGREEMENT_PATH) as path:
         return ProblemSet.load(path)
+
+
+# --- the benchmark's default sets ------------------------------------------------------------
+#: At the paper's eta = 1 rad/s no bound is ever active on its tasks (their joint speeds peak
+#: near 0.07 rad/s), which would make a weak benchmark. The default sets therefore keep the
+#: paper's paths and speeds and tighten eta to the BENCHMARK_QUANTILE quantile of the samples'
+#: largest exact joint speed over one lap at eta = 1: the samples above it then have active
+#: bounds, while the task mostly stays feasible.
+BENCHMARK_QUANTILE = 0.6
+BENCHMARK_PERIOD_S = 0.05
+
+
+def _lap_stride(scenario, count: int, period_s: float) -> int:
+    return max(1, int(scenario.trajectory.duration_s / period_s) // count)
+
+
+def lap_speeds(scenario, count: int = 100, period_s: float = BENCHMARK_PERIOD_S) -> np.ndarray:
+    """Per sample over one lap: the largest |theta_dot*| (rad/s) of the exact solution."""
+    ps = problem_set(scenario, period_s=period_s, count=count,
+                     stride=_lap_stride(scenario, count, period_s))
+    speeds = np.array([np.max(np.abs(it.solution)) for it in ps if it.feasible])
+    if speeds.size == 0:
+        raise ValueError(f"scenario {scenario.name} is infeasible along its whole lap.")
+    return speeds
+
+
+def benchmark_scenario(name: str, k: int | None = None, m=None, seed: int = 0,
+                       quantile: float = BENCHMARK_QUANTILE, count: int = 100,
+                       period_s: float = BENCHMARK_PERIOD_S):
+    """The scenario `name` at the paper's speed with eta = the quantile of lap_speeds at eta 1."""
+    from bench.scenarios import make_scenario
+
+    if not 0 < quantile <= 1:
+        raise ValueError(f"quantile must lie in (0, 1], got {quantile}.")
+    base = make_scenario(name, k=k, m=m, seed=seed)
+    eta = float(np.quantile(lap_speeds(base, count, period_s), quantile))
+    return make_scenario(name, k=k, m=m, seed=seed, eta=eta)
+
+
+def benchmark_set(name: str, k: int | None = None, m=None, seed: int = 0, count: int = 100,
+                  quantile: float = BENCHMARK_QUANTILE,
+                  period_s: float = BENCHMARK_PERIOD_S) -> ProblemSet:
+    """A default benchmark set: `count` items spread over one lap of benchmark_scenario, the
+    arms moving at period_s in between."""
+    scenario = benchmark_scenario(name, k, m, seed, quantile, count, period_s)
+    ps = problem_set(scenario, period_s=period_s, count=count, seed=seed,
+                     stride=_lap_stride(scenario, count, period_s))
+    ps.meta.update(eta=float(np.max(scenario.eta_plus[0])), quantile=quantile, k=k,
+                   m=list(m) if isinstance(m, tuple | list) else m)
+    return ps

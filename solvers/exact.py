@@ -143,7 +143,7 @@ def _newton(J, v, lo, hi, lam, max_iter):
 
 
 def solve_module(J: np.ndarray, v_d: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                 lam0: np.ndarray | None = None, max_iter: int = 100) -> ModuleSolution:
+                 lam0: np.ndarray | None = None, max_iter: int = 500) -> ModuleSolution:
     """One arm's QP (5) exactly, through the root of eq. (12).
 
     Args:
@@ -171,7 +171,7 @@ def solve_module(J: np.ndarray, v_d: np.ndarray, lower: np.ndarray, upper: np.nd
     return ModuleSolution(None, None, None, False, iters, kkt, "unconverged")
 
 
-def exact_solve(qp: CoopQP, warm_y: np.ndarray | None = None, max_iter: int = 100) -> Result:
+def exact_solve(qp: CoopQP, warm_y: np.ndarray | None = None, max_iter: int = 500) -> Result:
     """QP (5) solved module by module (Remark 2); x, y = stacked lambda, z_box = stacked mu.
 
     Status "infeasible" when any arm's QP is; "max_iter" when an arm is feasible by the LP but
@@ -210,7 +210,7 @@ class ExactSolver(Solver):
         warm_y = None
         if warm is not None and warm.y is not None and warm.y.shape == (qp.k * qp.n,):
             warm_y = warm.y
-        return exact_solve(qp, warm_y, int(self.options.get("max_iter", 100)))
+        return exact_solve(qp, warm_y, int(self.options.get("max_iter", 500)))
 
     def versions(self) -> dict[str, str]:
         import scipy
