@@ -264,8 +264,82 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- problems (engineer B) ------------------------------------------------------------------
+def _joints(text: str) -> int | tuple[int, ...]:
+    """argparse type: joints per arm, `6`, or `4-6-7` for a mixed team."""
+    ms = tuple(positive_int(p) for p in text.split("-"))
+    return ms[0] if len(ms) == 1 else ms
+
+
+def _add_problems(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("problems", help="generate problem sets of QP (5) and print summaries",
+                       description="Print a summary of the QPs a scenario produces along its "
+                       "trajectory. By default the benchmark's sets: the paper's speed with eta "
+                       "tightened so bounds are active (bench.generator.benchmark_set); with "
+                       "--eta or --speed-scale, the scenario as given, sampled from t = 0.")
+    p.add_argument("--scenario", choices=("transport", "tracking", "random"),
+                   help="default: both paper tasks and a random team")
+    p.add_argument("--k", type=positive_int, help="arms of the random team (default 4)")
+    p.add_argument("--m", type=_joints, help="joints per arm of the random team, 6 or 4-6-7")
+    p.add_argument("--period", type=positive_float, help="control period, s (default 0.05; "
+                   "0.01 with --eta/--speed-scale)")
+    p.add_argument("--count", type=positive_int, default=100, help="problems per set")
+    p.add_argument("--speed-scale", type=positive_float, help="task speed x this")
+    p.add_argument("--eta", type=positive_float, help="joint-speed bound, rad/s")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--save", metavar="PATH", help="write the (single) set to PATH (.npz)")
+    p.add_argument("--save-agreement", metavar="PATH",
+                   help="rebuild the agreement set (bench.generator.build_agreement_set) to PATH")
+    p.set_defaults(func=_cmd_problems)
+
+
+def _problem_sets(args: argparse.Namespace) -> list:
+    from bench import generator
+
+    names = [args.scenario] if args.scenario else ["transport", "tracking", "random"]
+    plain = args.eta is not None or args.speed_scale is not None
+    out = []
+    for name in names:
+        k, m = (args.k, args.m) if name == "random" else (None, None)
+        if plain:
+            kw = {key: v for key, v in (("eta", args.eta), ("speed_scale", args.speed_scale))
+                  if v is not None}
+            out.append(generator.problem_set(name, period_s=args.period or 0.01,
+                                             count=args.count, seed=args.seed, k=k, m=m, **kw))
+        else:
+            out.append(generator.benchmark_set(name, k, m, seed=args.seed, count=args.count,
+                                               period_s=args.period or 0.05))
+    return out
+
+
+def _cmd_problems(args: argparse.Namespace) -> int:
+    from bench import generator
+
+    if args.save_agreement:
+        ps = generator.build_agreement_set()
+        ps.save(args.save_agreement)
+        print(f"wrote {len(ps)} problems to {args.save_agreement}")
+        return 0
+    sets = _problem_sets(args)
+    if args.save and len(sets) != 1:
+        raise UserError("--save writes one set; choose it with --scenario.")
+    for ps in sets:
+        s = ps.summary()
+        eta = ps.meta.get("eta", args.eta or 1.0)
+        print(f"{s['scenario']}: {s['count']} problems, k = {s['k']}, m = {s['m']}, "
+              f"eta = {eta:.4g} rad/s, period {s['period_s']} s, "
+              f"t = {s['t_range_s'][0]:.2f}..{s['t_range_s'][1]:.2f} s")
+        print(f"  singular values of J_i: {s['sigma_min']:.3g} .. {s['sigma_max']:.3g}")
+        print(f"  with >= 1 active bound: {s['active_share']:.0%} of problems "
+              f"({s['active_joint_share']:.1%} of joints); infeasible: {s['infeasible']}")
+    if args.save:
+        sets[0].save(args.save)
+        print(f"wrote {len(sets[0])} problems to {args.save}")
+    return 0
+
+
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_run, _add_check, _add_report, _add_export, _add_solvers,
+    _add_problems, _add_run, _add_check, _add_report, _add_export, _add_solvers,
 ]
 
 

@@ -154,3 +154,16 @@ def test_agreement_set_is_exact_and_varied():
             assert it.qp.bound_violation(it.solution) == 0.0
             np.testing.assert_allclose(it.solution + it.qp.A().T @ it.y + it.z_box, 0,
                                        atol=1e-12)
+
+
+def test_cli_problems(capsys, tmp_path):
+    from bench.cli import main
+
+    out = tmp_path / "one.npz"
+    assert main(["problems", "--scenario", "random", "--k", "2", "--m", "4-5", "--count", "3",
+                 "--eta", "0.5", "--save", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "3 problems, k = 2, m = (4, 5)" in text and "active bound" in text
+    assert len(ProblemSet.load(out)) == 3
+    assert main(["problems", "--count", "2", "--eta", "1", "--save", str(out)]) == 2
+    assert "--save writes one set" in capsys.readouterr().err
