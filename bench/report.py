@@ -39,6 +39,8 @@ RESIDUALS = ("primal_residual", "dual_residual", "duality_gap")
 #: Time limit used for failed solves when the meta JSON does not give one (qpbenchmark's default).
 DEFAULT_TIME_LIMIT_S = 10.0
 NETWORK_PREFIX = "dualnet"
+#: The scenario whose k and m sweeps the scaling tables and plots show.
+SWEEP_SCENARIO = "random"
 
 
 # --- loading ----------------------------------------------------------------------------------
@@ -99,12 +101,10 @@ def load_meta(csv_path: Path) -> dict:
     return {}
 
 
-def _find_key(meta: dict, word: str):
-    """The first top-level meta value whose key contains `word` (the runner's names may vary)."""
-    for key, value in meta.items():
-        if word in key.lower():
-            return value
-    return None
+def time_limit_of(meta: dict) -> float | None:
+    """The run's per-solve time limit (runner meta: config.time_limit_s), None if absent."""
+    limit = (meta.get("config") or {}).get("time_limit_s", meta.get("time_limit_s"))
+    return float(limit) if isinstance(limit, (int, float)) else None
 
 
 # --- formatting -------------------------------------------------------------------------------
@@ -181,7 +181,10 @@ def sgm_table(df: pd.DataFrame, preset: str, mode: str, time_limit_s: float
 
 def _sweep_rows(df: pd.DataFrame, vary: str, fixed: str) -> tuple[pd.DataFrame, str | None]:
     """Rows of the largest sweep over `vary` at one value of `fixed` (the value with the most
-    distinct `vary`); (empty, None) when no value of `fixed` has two or more."""
+    distinct `vary`); (empty, None) when no value of `fixed` has two or more. The sweeps are
+    random teams: where there are any, the paper tasks' rows stay out of the cells."""
+    if (df["scenario"] == SWEEP_SCENARIO).any():
+        df = df[df["scenario"] == SWEEP_SCENARIO]
     counts = df.groupby(fixed)[vary].nunique()
     if counts.empty or counts.max() < 2:
         return df.iloc[0:0], None
@@ -317,27 +320,46 @@ def _plot_profile(df: pd.DataFrame, preset: str, path: Path) -> bool:
 # --- the report -------------------------------------------------------------------------------
 def _header(df: pd.DataFrame, meta: dict, csv_path: Path, time_limit_s: float,
             limit_given: bool) -> str:
+    """Date, machine, BLAS threads, harness overhead, time limit, versions (runner meta)."""
+    machine = meta.get("machine") or {}
     lines = ["# dualnet-bench report", "",
              f"Results: `{csv_path.name}`, {len(df)} rows, {df['problem'].nunique()} problems, "
              f"{df['solver'].nunique()} solvers, presets {', '.join(_presets(df))}, "
              f"modes {', '.join(_modes(df))}.", ""]
-    facts = {k: v for k, v in meta.items() if not isinstance(v, (dict, list))}
-    for key, value in facts.items():
-        lines.append(f"- {key}: {value}")
-    overhead = _find_key(meta, "overhead")
-    if overhead is None:
+    facts = {"date": meta.get("date"), "CPU": machine.get("cpu"), "cores": machine.get("cores"),
+             "platform": machine.get("platform"), "Python": machine.get("python"),
+             "run wall time [s]": meta.get("wall_s"), "repeats per solve":
+             (meta.get("config") or {}).get("repeats")}
+    lines += [f"- {key}: {_fmt(val) if isinstance(val, float) else val}"
+              for key, val in facts.items() if val is not None]
+    blas = meta.get("blas_threads")
+    if blas:
+        lines.append("- BLAS threads: " + ", ".join(
+            f"{b.get('internal_api', '?')} {b.get('num_threads', '?')}" for b in blas))
+    overhead = meta.get("harness_overhead") or {}
+    if overhead:
+        lines.append("- harness overhead (null solver, per solve): " + ", ".join(
+            f"{key.removesuffix('_s')} {_fmt(val * 1e6)} µs" for key, val in overhead.items()))
+    else:
         lines.append("- harness overhead: not recorded in the meta file")
-    elif isinstance(overhead, dict):
-        lines.append("- harness overhead (null solver): "
-                     + ", ".join(f"{k} {_fmt(v)}" for k, v in overhead.items()))
     limit_note = "" if limit_given else " (not in the meta file; qpbenchmark's default)"
-    lines.append(f"- time limit counted for a failed solve: {time_limit_s:g} s{limit_note}")
-    lines.append("")
-    versions = _find_key(meta, "version")
-    if isinstance(versions, dict) and versions:
-        frame = pd.DataFrame({"version": pd.Series(versions, dtype=str)}).sort_index()
-        lines.append(_section("Backend versions", frame, index_name="package"))
+    lines += [f"- time limit counted for a failed solve: {time_limit_s:g} s{limit_note}", ""]
+    versions = _versions_frame(meta)
+    if not versions.empty:
+        lines.append(_section("Library and backend versions", versions, index_name="package"))
     return "\n".join(lines) + "\n"
+
+
+def _versions_frame(meta: dict) -> pd.DataFrame:
+    """Library versions (machine.libraries) and each solver's backend versions, one table."""
+    found: dict[str, str] = dict((meta.get("machine") or {}).get("libraries") or {})
+    for solver, backends in (meta.get("solvers") or {}).items():
+        for backend, version in (backends or {}).items():
+            if backend != "error":
+                found.setdefault(backend, str(version))
+            else:
+                found[f"{solver} (error)"] = str(version)
+    return pd.DataFrame({"version": pd.Series(found, dtype=str)}).sort_index()
 
 
 def _preset_sections(df: pd.DataFrame, preset: str, time_limit_s: float) -> list[str]:
@@ -392,9 +414,9 @@ def write_report(results_dir: str | Path = "results") -> Path:
     if df.empty:
         raise ValueError(f"{csv_path} has no result rows; run `dualnet-bench run` first.")
     meta = load_meta(csv_path)
-    limit = _find_key(meta, "time_limit")
-    limit_given = isinstance(limit, (int, float))
-    time_limit_s = float(limit) if limit_given else DEFAULT_TIME_LIMIT_S
+    limit = time_limit_of(meta)
+    limit_given = limit is not None
+    time_limit_s = limit if limit_given else DEFAULT_TIME_LIMIT_S
     folder = csv_path.parent
     parts = [_header(df, meta, csv_path, time_limit_s, limit_given)]
     for preset in _presets(df):
