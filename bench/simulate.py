@@ -92,10 +92,15 @@ def _check_horizon(scenario, duration_s: float | None) -> float:
     return float(duration_s)
 
 
+def _corners(scenario, horizon: float) -> tuple[float, ...]:
+    """The trajectory's corners (where v_d jumps) inside (0, horizon)."""
+    return tuple(sorted(float(c) for c in getattr(scenario.trajectory, "corners_s", ())
+                        if 0.0 < c < horizon))
+
+
 def _segments(scenario, horizon: float) -> list[tuple[float, float]]:
-    """[0, horizon] cut at the trajectory's corners (where v_d jumps)."""
-    cuts = [c for c in getattr(scenario.trajectory, "corners_s", ()) if 0.0 < c < horizon]
-    edges = [0.0, *sorted(cuts), horizon]
+    """[0, horizon] cut at the trajectory's corners."""
+    edges = [0.0, *_corners(scenario, horizon), horizon]
     return [(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
@@ -294,7 +299,8 @@ def simulate_network(
     states.append(z[None, :])
     return _record_network(scenario, ode, np.concatenate(times), np.concatenate(states), eps,
                            dict(stats, wall_s=wall, method=method, rtol=rtol, atol=atol,
-                                eps=eps, feedback_gain=feedback_gain, horizon_s=horizon))
+                                eps=eps, feedback_gain=feedback_gain, horizon_s=horizon,
+                                corners_s=_corners(scenario, horizon)))
 
 
 def _final(ode, sol, a, b, method, rtol, atol) -> np.ndarray:
@@ -350,9 +356,11 @@ def simulate_sampled(
 
     Every `period_s` the QP (5) of the arms' current configuration is solved (warm-started from
     the previous sample's Result); the joint speeds are held for one period, over which theta
-    integrates exactly. Any finite answer is applied, also one not certified optimal (a
-    real-time controller has nothing better); where a solve returns none the previous speeds are
-    held (counted in meta["failed_steps"]; meta["non_optimal_steps"] counts the others).
+    integrates exactly. One untimed solve comes first, so compile-on-first-call costs
+    (numba, cvxpy) stay out of the timings. Any finite answer is applied, also one not
+    certified optimal (a real-time controller has nothing better); where a solve returns none
+    the previous speeds are held (counted in meta["failed_steps"]; meta["non_optimal_steps"]
+    counts the others).
 
     Args:
         solver: a registry name (made with `preset` and `options`) or a made Solver.
@@ -376,6 +384,7 @@ def simulate_sampled(
     step_t, compute, status = [], [], []
     failed, has_lam = 0, True
     n_steps = int(np.floor(horizon / period_s + 1e-9))
+    solver_obj.solve(scenario.qp(thetas, 0.0))  # untimed warm-up (JIT compilation, caches)
     start = time.perf_counter()
     for step in range(n_steps):
         t_k = step * period_s
@@ -415,6 +424,7 @@ def simulate_sampled(
         rows[key].append(val)
     meta = dict(wall_s=time.perf_counter() - start, failed_steps=failed, horizon_s=reached,
                 non_optimal_steps=sum(st != "optimal" for st in status),
+                corners_s=_corners(scenario, horizon),
                 complete=reached >= horizon - 1e-9, preset=preset, options=dict(options or {}),
                 feedback_gain=feedback_gain, substeps=sub)
     return _finish(scenario, name, float(period_s), rows["t"], rows["th"], rows["td"],
