@@ -241,6 +241,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
           f"exact solutions to {done.solutions},\n"
           f"and the qpbenchmark test set {done.class_name} to {done.module}; "
           f"run it with: python {done.module} run")
+    for name, stem in done.renamed.items():
+        print(f"note: problem {name} shares its name with an earlier one; written as {stem}")
     return 0
 
 
@@ -338,8 +340,46 @@ def _cmd_problems(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("reproduce", help="Sections 5.1 and 5.2 in closed loop: the paper's "
+                       "figures, its error bounds beside ours, an eps sweep")
+    p.add_argument("--out", default="results/paper", help="output folder (results/paper)")
+    p.add_argument("--solvers", type=str_list, default=None,
+                   help="comma-separated solvers for the sampled-data rows (all available)")
+    p.add_argument("--periods-ms", type=lambda t: [positive_float(x) for x in str_list(t)],
+                   default=[1.0, 10.0], help="control periods in ms (1,10)")
+    p.add_argument("--quick", action="store_true", help="1 s horizons: a smoke test")
+    p.add_argument("--jobs", type=positive_int, default=1, help="worker processes (1)")
+    p.set_defaults(func=_cmd_reproduce)
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from bench import reproduce
+    from solvers import available
+
+    names = available() if args.solvers is None else args.solvers
+    periods = [ms * 1e-3 for ms in args.periods_ms]
+    runs = reproduce.plan(names, periods, args.quick)
+    print(f"{len(runs)} closed-loop runs, then the eps sweep and the figures", flush=True)
+    t0 = time.perf_counter()
+    with tqdm(total=len(runs), unit="run", file=sys.stderr, dynamic_ncols=True) as bar:
+        def step(run: reproduce.Run) -> None:
+            bar.set_postfix_str(f"{run.task} {run.label}", refresh=False)
+            bar.update()
+
+        out = reproduce.reproduce(args.out, names, periods, args.quick, args.jobs, step)
+    print((out.files[1]).read_text())
+    print(f"wrote {len(out.files)} files to {args.out} in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_problems, _add_run, _add_check, _add_report, _add_export, _add_solvers,
+    _add_reproduce,
 ]
 
 

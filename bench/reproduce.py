@@ -100,6 +100,12 @@ def plan(solvers: Sequence[str], periods: Sequence[float] = PERIODS_S,
          quick: bool = False) -> list[Run]:
     """The closed-loop runs of the table: continuous network (without and with feedback) and
     every solver at every period, on both tasks."""
+    from solvers import available
+
+    unknown = sorted(set(solvers) - set(available()))
+    if unknown:
+        raise ValueError(f"unknown solver(s) {', '.join(unknown)}; available: "
+                         f"{', '.join(available())}.")
     short = QUICK_HORIZON_S if quick else None
     runs = []
     for task in TASKS:
@@ -269,10 +275,6 @@ def reproduce(out: str | os.PathLike = "results/paper", solvers: Sequence[str] |
     from solvers import available
 
     names = list(available() if solvers is None else solvers)
-    unknown = sorted(set(names) - set(available()))
-    if unknown:
-        raise ValueError(f"unknown solver(s) {', '.join(unknown)}; available: "
-                         f"{', '.join(available())}.")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     runs = plan(names, periods, quick)
