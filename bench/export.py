@@ -51,6 +51,7 @@ class Export:
     problems: tuple[Path, ...]
     solutions: Path
     class_name: str
+    renamed: dict[str, str]  # "#<index> <name>" -> file stem, for names that were not unique
 
 
 def class_name_for(module_name: str) -> str:
@@ -74,17 +75,24 @@ def file_stem(name: str) -> str:
     return stem
 
 
-def _unique_stems(names: Iterable[str]) -> list[str]:
-    stems = [file_stem(n) for n in names]
-    seen: dict[str, str] = {}
-    for name, stem in zip(names, stems, strict=True):
-        if stem in seen:
-            raise ValueError(
-                f"problems {seen[stem]!r} and {name!r} map to the same file name {stem!r}; "
-                "problem names must be unique."
-            )
-        seen[stem] = name
-    return stems
+def _unique_stems(names: list[str]) -> tuple[list[str], dict[str, str]]:
+    """File stems for `names`, and the renames: a stem already taken (a repeated name, or two
+    names that sanitise alike) gets `_2`, `_3`... in set order, since qpbenchmark keys its
+    results by problem name."""
+    stems: list[str] = []
+    renamed: dict[str, str] = {}
+    taken: set[str] = set()
+    for i, name in enumerate(names):
+        stem = base = file_stem(name)
+        copy = 1
+        while stem in taken:
+            copy += 1
+            stem = f"{base}_{copy}"
+        if stem != base:
+            renamed[f"#{i} {name}"] = stem
+        taken.add(stem)
+        stems.append(stem)
+    return stems, renamed
 
 
 def _nan_or(value: np.ndarray | None, size: int) -> np.ndarray:
@@ -122,7 +130,7 @@ def export_problem_set(
         time_limit_s: qpbenchmark's per-solve time limit for every settings group.
 
     Raises:
-        ValueError: for an empty set, an unusable module name or colliding problem names.
+        ValueError: for an empty set or an unusable module name.
     """
     _check_module_name(module_name)
     if not (np.isfinite(time_limit_s) and time_limit_s > 0):
@@ -130,7 +138,7 @@ def export_problem_set(
     items = list(problem_set)
     if not items:
         raise ValueError("the problem set is empty; there is nothing to export.")
-    stems = _unique_stems([item.name for item in items])
+    stems, renamed = _unique_stems([item.name for item in items])
     out = Path(out_dir)
     data = out / "data"
     data.mkdir(parents=True, exist_ok=True)
@@ -145,7 +153,7 @@ def export_problem_set(
     facts = {"problems": len(items), "infeasible": infeasible, **dict(meta or {})}
     module = out / f"{module_name}.py"
     module.write_text(test_set_source(module_name, title, facts, time_limit_s))
-    return Export(module, tuple(paths), solutions, class_name_for(module_name))
+    return Export(module, tuple(paths), solutions, class_name_for(module_name), renamed)
 
 
 def _tolerances_source(time_limit_s: float) -> str:

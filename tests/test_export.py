@@ -94,10 +94,15 @@ def test_bad_module_name_refused(tmp_path: Path, bad: str) -> None:
         export_problem_set(_items(), tmp_path, module_name=bad)
 
 
-def test_colliding_and_empty_sets_refused(tmp_path: Path) -> None:
-    a, b = _items()[:2]
-    b.name = a.name.replace("=", "_")  # same file stem as a
-    with pytest.raises(ValueError, match="same file name"):
-        export_problem_set([a, b], tmp_path)
+def test_repeated_names_get_distinct_files_and_empty_set_refused(tmp_path: Path) -> None:
+    a, b, c = _items()
+    b.name = a.name.replace("=", "_")  # sanitises to a's file stem
+    c.name = a.name
+    export = export_problem_set([a, b, c], tmp_path)
+    stem = file_stem(a.name)
+    assert [p.stem for p in export.problems] == [stem, f"{stem}_2", f"{stem}_3"]
+    assert export.renamed == {f"#1 {b.name}": f"{stem}_2", f"#2 {c.name}": f"{stem}_3"}
+    loaded = qpsolvers.Problem.load(str(export.problems[2]))
+    np.testing.assert_array_equal(loaded.A, c.qp.A())
     with pytest.raises(ValueError, match="empty"):
         export_problem_set([], tmp_path)
