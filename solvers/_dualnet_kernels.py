@@ -5,9 +5,10 @@ Each kernel integrates, in network time tau = t / eps,
     d(lambda)/d(tau) = J g(-J^T lambda) - v_d          (eq. 14a)
 
 in place on `lam`, writes the output theta_dot = g(-J^T lambda) (eq. 14b) into `theta` and
-returns (iterations, status code). Plain loops, fastmath off, so the results match the numpy
-reference in `solvers.dualnet` to rounding. Every check of the Farkas certificate of
-infeasibility costs about one step, so it runs every `CERT_EVERY` steps only.
+returns (iterations, status code, alpha); alpha <= 0 asks for `default_step`. Plain loops,
+fastmath off, so the results match the numpy reference in `solvers.dualnet` to rounding.
+Every check of the Farkas certificate of infeasibility costs about one step, so it runs
+every `CERT_EVERY` steps only.
 """
 
 from __future__ import annotations
@@ -68,6 +69,14 @@ def default_step(J, rk4):
     return 2.0 / (big + max(small, MU_FLOOR * big))
 
 
+@njit(cache=True, inline="always")
+def _joint3(J, lo, hi, j, l0, l1, l2, theta):
+    """theta_j = g_j(-J[:, j]^T lambda) for n = 3; returns it."""
+    t = min(max(-(J[0, j] * l0 + J[1, j] * l1 + J[2, j] * l2), lo[j]), hi[j])
+    theta[j] = t
+    return t
+
+
 @njit(cache=True)
 def _field3_scalar(J, v, lo, hi, l0, l1, l2, theta):
     """`field` for n = 3 on a state in registers, one pass over the joints.
@@ -78,26 +87,19 @@ def _field3_scalar(J, v, lo, hi, l0, l1, l2, theta):
     m = J.shape[1]
     a0 = b0 = c0 = a1 = b1 = c1 = 0.0
     for j in range(0, m - 1, 2):
-        a, b, c = J[0, j], J[1, j], J[2, j]
-        t = min(max(-(a * l0 + b * l1 + c * l2), lo[j]), hi[j])
-        theta[j] = t
-        a0 += a * t
-        b0 += b * t
-        c0 += c * t
-        a, b, c = J[0, j + 1], J[1, j + 1], J[2, j + 1]
-        t = min(max(-(a * l0 + b * l1 + c * l2), lo[j + 1]), hi[j + 1])
-        theta[j + 1] = t
-        a1 += a * t
-        b1 += b * t
-        c1 += c * t
+        t = _joint3(J, lo, hi, j, l0, l1, l2, theta)
+        u = _joint3(J, lo, hi, j + 1, l0, l1, l2, theta)
+        a0 += J[0, j] * t
+        b0 += J[1, j] * t
+        c0 += J[2, j] * t
+        a1 += J[0, j + 1] * u
+        b1 += J[1, j + 1] * u
+        c1 += J[2, j + 1] * u
     if m % 2:
-        j = m - 1
-        a, b, c = J[0, j], J[1, j], J[2, j]
-        t = min(max(-(a * l0 + b * l1 + c * l2), lo[j]), hi[j])
-        theta[j] = t
-        a0 += a * t
-        b0 += b * t
-        c0 += c * t
+        t = _joint3(J, lo, hi, m - 1, l0, l1, l2, theta)
+        a0 += J[0, m - 1] * t
+        b0 += J[1, m - 1] * t
+        c0 += J[2, m - 1] * t
     return (a0 + a1) - v[0], (b0 + b1) - v[1], (c0 + c1) - v[2]
 
 
@@ -105,18 +107,15 @@ def _field3_scalar(J, v, lo, hi, l0, l1, l2, theta):
 def _euler3(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
     """`euler` for n = 3 with the state in registers (the common case: position control)."""
     l0, l1, l2 = lam[0], lam[1], lam[2]
-    r = np.empty(3)
     it, code = 0, MAX_ITER
     while True:
         r0, r1, r2 = _field3_scalar(J, v, lo, hi, l0, l1, l2, theta)
         if max(abs(r0), abs(r1), abs(r2)) <= tol:
             code = OPTIMAL
             break
-        if it % CERT_EVERY == CERT_EVERY - 1:
-            r[0], r[1], r[2] = r0, r1, r2
-            if certifies_infeasible(J, v, lo, hi, r):
-                code = INFEASIBLE
-                break
+        if it % CERT_EVERY == CERT_EVERY - 1 and _certifies3(J, v, lo, hi, r0, r1, r2):
+            code = INFEASIBLE
+            break
         if it >= max_iter:
             break
         l0 += alpha * r0
@@ -124,7 +123,7 @@ def _euler3(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
         l2 += alpha * r2
         it += 1
     lam[0], lam[1], lam[2] = l0, l1, l2
-    return it, code
+    return it, code, alpha
 
 
 @njit(cache=True)
@@ -168,6 +167,31 @@ def certifies_infeasible(J, v, lo, hi, r):
 
 
 @njit(cache=True)
+def _certifies3(J, v, lo, hi, r0, r1, r2):
+    """`certifies_infeasible` for n = 3 on a residual in registers."""
+    low, scale = 0.0, 0.0
+    for j in range(J.shape[1]):
+        c = J[0, j] * r0 + J[1, j] * r1 + J[2, j] * r2
+        low += min(c * lo[j], c * hi[j])
+        scale += abs(c) * max(abs(lo[j]), abs(hi[j]))
+    rv = r0 * v[0] + r1 * v[1] + r2 * v[2]
+    scale += abs(rv)
+    return low - rv > 1e-10 * scale + 1e-300
+
+
+@njit(cache=True)
+def _stop(J, v, lo, hi, worst, r, it, tol, max_iter):
+    """The status to stop with after step `it` (residual |r|_inf = worst), or -1: go on."""
+    if worst <= tol:
+        return OPTIMAL
+    if it % CERT_EVERY == CERT_EVERY - 1 and certifies_infeasible(J, v, lo, hi, r):
+        return INFEASIBLE
+    if it >= max_iter:
+        return MAX_ITER
+    return -1
+
+
+@njit(cache=True)
 def euler(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
     """Forward Euler, the discrete-time network: lam += alpha (J g(-J^T lam) - v)."""
     n = J.shape[0]
@@ -178,13 +202,9 @@ def euler(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
     r = np.empty(n)
     it = 0
     while True:
-        worst = field(J, v, lo, hi, lam, theta, r)
-        if worst <= tol:
-            return it, OPTIMAL
-        if it % CERT_EVERY == CERT_EVERY - 1 and certifies_infeasible(J, v, lo, hi, r):
-            return it, INFEASIBLE
-        if it >= max_iter:
-            return it, MAX_ITER
+        code = _stop(J, v, lo, hi, field(J, v, lo, hi, lam, theta, r), r, it, tol, max_iter)
+        if code >= 0:
+            return it, code, alpha
         for i in range(n):
             lam[i] += alpha * r[i]
         it += 1
@@ -200,13 +220,9 @@ def rk4(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
         alpha = default_step(J, True)
     it = 0
     while True:
-        worst = field(J, v, lo, hi, lam, theta, k1)
-        if worst <= tol:
-            return it, OPTIMAL
-        if it % CERT_EVERY == CERT_EVERY - 1 and certifies_infeasible(J, v, lo, hi, k1):
-            return it, INFEASIBLE
-        if it >= max_iter:
-            return it, MAX_ITER
+        code = _stop(J, v, lo, hi, field(J, v, lo, hi, lam, theta, k1), k1, it, tol, max_iter)
+        if code >= 0:
+            return it, code, alpha
         for i in range(n):
             tmp[i] = lam[i] + 0.5 * alpha * k1[i]
         field(J, v, lo, hi, tmp, theta, k2)

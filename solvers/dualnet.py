@@ -83,7 +83,8 @@ def _box_multipliers(J: np.ndarray, lo: np.ndarray, hi: np.ndarray,
 
 
 def euler_numpy(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: np.ndarray,
-                theta: np.ndarray, tol: float, alpha: float, max_iter: int) -> tuple[int, int]:
+                theta: np.ndarray, tol: float, alpha: float,
+                max_iter: int) -> tuple[int, int, float]:
     """Readable twin of `kernels.euler` (same signature and stopping rule, in place on lam)."""
     if alpha <= 0.0:
         alpha = default_step(J, "euler")
@@ -91,12 +92,12 @@ def euler_numpy(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, la
     while True:
         theta[:], r = module_field(J, v, lo, hi, lam)
         if np.max(np.abs(r)) <= tol:
-            return it, kernels.OPTIMAL
+            return it, kernels.OPTIMAL, alpha
         if it % kernels.CERT_EVERY == kernels.CERT_EVERY - 1 and \
                 _certifies_infeasible(J, v, lo, hi, r):
-            return it, kernels.INFEASIBLE
+            return it, kernels.INFEASIBLE, alpha
         if it >= max_iter:
-            return it, kernels.MAX_ITER
+            return it, kernels.MAX_ITER, alpha
         lam += alpha * r  # the discrete-time network: lambda(t + h) = lambda + (h/eps) F
         it += 1
 
@@ -118,15 +119,16 @@ def solve_arrays(J: np.ndarray, v_d: np.ndarray, lower: np.ndarray, upper: np.nd
     """Run one module of the compiled network from lam0 (zeros: cold) without a Result.
 
     For the tightest loops call `kernels.euler(J, v, lo, hi, lam, theta, tol, alpha,
-    max_iter)` directly: it works in place on C-contiguous float64 arrays.
+    max_iter)` directly: in place on C-contiguous float64 arrays, it returns (iterations,
+    status code, alpha).
     """
     kernel = {"euler": kernels.euler, "rk4": kernels.rk4, "numpy": euler_numpy}[integrator]
     J = np.ascontiguousarray(J, dtype=float)
     lam = np.zeros(J.shape[0]) if lam0 is None else np.array(lam0, dtype=float)
     theta = np.empty(J.shape[1])
-    alpha = default_step(J, integrator) if step is None else float(step)
-    its, code = kernel(J, np.ascontiguousarray(v_d, dtype=float), lower, upper, lam, theta,
-                       float(tol), alpha, int(max_iter))
+    its, code, alpha = kernel(J, np.ascontiguousarray(v_d, dtype=float), lower, upper, lam,
+                              theta, float(tol), 0.0 if step is None else float(step),
+                              int(max_iter))
     return ModuleRun(theta, lam, _STATUS[code], its, its * alpha)
 
 
@@ -184,12 +186,12 @@ class DualNet(Solver):
                     lam: np.ndarray) -> ModuleRun:
         """Integrate one module in place on lam; the budget caps the number of steps."""
         J = np.ascontiguousarray(J)
-        alpha = self.step if self.step is not None else default_step(J, self.integrator)
-        max_iter = self.max_iter
+        alpha, max_iter = self.step or 0.0, self.max_iter  # alpha 0: the kernel's default
         if self.budget_time_eps is not None:
+            alpha = alpha or default_step(J, self.integrator)
             max_iter = min(max_iter, max(1, int(self.budget_time_eps / alpha)))
         theta = np.empty(J.shape[1])
-        its, code = self._kernel()(J, v, lo, hi, lam, theta, self.tol, alpha, max_iter)
+        its, code, alpha = self._kernel()(J, v, lo, hi, lam, theta, self.tol, alpha, max_iter)
         return ModuleRun(theta, lam, _STATUS[code], its, its * alpha)
 
     # --- a team ----------------------------------------------------------------------------
@@ -197,7 +199,7 @@ class DualNet(Solver):
         """Warm start from warm.y (stacked lambda) when it fits and is finite, else lambda = 0."""
         y = None if warm is None else warm.y
         kn = qp.k * qp.n
-        if y is not None and np.shape(y) == (kn,) and np.all(np.isfinite(y)):
+        if y is not None and np.shape(y) == (kn,) and math.isfinite(float(np.dot(y, y))):
             lam = np.array(y, dtype=float)
         else:
             lam = np.zeros(kn)

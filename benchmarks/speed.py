@@ -1,0 +1,193 @@
+"""Speed of the compiled network (issue 3): one Puma 560 module along the square of 5.1.
+
+Prints, asserts nothing. Measured in one run, BLAS at one thread, gc off in timed loops:
+
+- the compiled Euler kernel (`solvers._dualnet_kernels.euler`, the fast path), cold (lambda = 0)
+  to 1e-9 and warm (lambda of the previous period) along the whole trajectory;
+- the full `Solver.solve` path of "dualnet" on the same module QPs (CoopQP with k = 1);
+- every other registered QP solver at preset "high", cold and warm, on a window of
+  consecutive periods, and the ratio of the fastest (native API, and through qpsolvers) to the
+  network on that same window.
+
+Per-call times are perf_counter differences around one call (the timer's own cost is printed).
+
+    .venv/bin/python benchmarks/speed.py [--period-s 0.001] [--window 1000] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import os
+import platform
+import time
+from collections.abc import Callable
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+import solvers
+from bench.problem import CoopQP
+from bench.scenarios import paper_transport
+from solvers import _dualnet_kernels as kernels
+
+TOL = 1e-9
+SKIP = ("dualnet", "exact", "pinv")  # the network itself and the non-QP baselines
+
+
+def roll_out(period_s: float, arm: int) -> list[CoopQP]:
+    """Module `arm`'s QPs along 5.1, the team rolled forward with the network's own output."""
+    sc = paper_transport()
+    q = [np.array(qi) for qi in sc.q0]
+    lam = [np.zeros(3) for _ in q]
+    steps = int(round(sc.trajectory.duration_s / period_s))
+    out = []
+    for s in range(steps):
+        qp = sc.qp(q, s * period_s)
+        out.append(qp.modules()[arm])
+        for i, (J, lo, hi) in enumerate(zip(qp.jacobians, qp.lower, qp.upper, strict=True)):
+            theta = np.empty(J.shape[1])
+            _, code, _ = kernels.euler(np.ascontiguousarray(J), qp.v_d, lo, hi, lam[i], theta, TOL,
+                                    0.0, 10**6)
+            if code != kernels.OPTIMAL:
+                raise RuntimeError(f"the network failed at t = {s * period_s} s (code {code}).")
+            q[i] = q[i] + period_s * theta
+    return out
+
+
+def timer_cost() -> float:
+    """Median of an empty perf_counter interval, seconds."""
+    ts = np.empty(10000)
+    for k in range(ts.size):
+        t0 = time.perf_counter()
+        ts[k] = time.perf_counter() - t0
+    return float(np.median(ts))
+
+
+def kernel_times(qps: list[CoopQP], warm: bool, repeats: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-call seconds and iterations of the compiled kernel over `qps`, `repeats` times."""
+    arrays = [(np.ascontiguousarray(p.jacobians[0]), np.array(p.v_d), np.array(p.lower[0]),
+               np.array(p.upper[0])) for p in qps]
+    theta = np.empty(arrays[0][0].shape[1])
+    start = np.zeros(3)
+    kernels.euler(*arrays[0], start, theta, TOL, 0.0, 10**6)  # converged state of period 0
+    times, iters = [], []
+    euler, perf = kernels.euler, time.perf_counter
+    for _ in range(repeats):
+        lam = start.copy()
+        t_run, i_run = np.empty(len(arrays)), np.empty(len(arrays), dtype=int)
+        for k, (J, v, lo, hi) in enumerate(arrays):
+            if not warm:
+                lam[:] = 0.0
+            t0 = perf()
+            its, code, _ = euler(J, v, lo, hi, lam, theta, TOL, 0.0, 10**6)
+            t_run[k] = perf() - t0
+            i_run[k] = its if code == kernels.OPTIMAL else -1
+        times.append(t_run)
+        iters.append(i_run)
+    return np.concatenate(times), np.concatenate(iters)
+
+
+def solver_times(make: Callable[[], solvers.Solver], qps: list[CoopQP], warm: bool,
+                 reference: list[np.ndarray]) -> dict:
+    """Per-call wall seconds of Solver.solve over `qps` (one solver object), and its accuracy."""
+    solver = make()
+    solver.solve(qps[0])  # first-call set-up (compilation, factorisation pattern) not timed
+    times, worst, failed, prev = np.empty(len(qps)), 0.0, 0, None
+    for k, qp in enumerate(qps):
+        t0 = time.perf_counter()
+        res = solver.solve(qp, warm=prev if warm else None)
+        times[k] = time.perf_counter() - t0
+        if res.found and res.x is not None:
+            worst = max(worst, float(np.max(np.abs(res.x - reference[k]))))
+        else:
+            failed += 1
+        prev = res
+    return {"times": times, "max_dx": worst, "failed": failed}
+
+
+def stats(ts: np.ndarray) -> str:
+    return f"median {np.median(ts) * 1e6:8.2f} us   p95 {np.percentile(ts, 95) * 1e6:8.2f} us"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--period-s", type=float, default=1e-3)
+    ap.add_argument("--arm", type=int, default=0, help="which arm of 5.1 is the module")
+    ap.add_argument("--window", type=int, default=1000, help="periods the QP solvers get")
+    ap.add_argument("--window-start-s", type=float, default=11.5,
+                    help="the window's start (default: across the first corner, at 12 s)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--solvers", nargs="*", default=None, help="QP solvers (default: all)")
+    args = ap.parse_args()
+
+    qps = roll_out(args.period_s, args.arm)
+    first = int(round(args.window_start_s / args.period_s))
+    window = qps[first:first + args.window]
+    names = args.solvers if args.solvers is not None else [
+        n for n in solvers.available() if not n.startswith(SKIP)]
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"load average {os.getloadavg()[0]:.2f}; timer cost {timer_cost() * 1e9:.0f} ns")
+    print(f"5.1 square, Puma 560 arm {args.arm}, period {args.period_s * 1e3:g} ms, "
+          f"{len(qps)} periods; tolerance {TOL:g} on |J theta_dot - v_d|_inf")
+
+    with threadpool_limits(1):
+        gc.disable()
+        try:
+            rows = run_all(qps, window, names, args.repeats)
+        finally:
+            gc.enable()
+    for line in rows:
+        print(line)
+
+
+def run_all(qps: list[CoopQP], window: list[CoopQP], names: list[str], repeats: int) -> list:
+    lines = []
+    kernel = {}
+    for mode in ("cold", "warm"):
+        ts, its = kernel_times(qps, mode == "warm", repeats)
+        wt, _ = kernel_times(window, mode == "warm", repeats)
+        kernel[mode] = float(np.median(wt))
+        ok = its[its >= 0]
+        lines.append(f"dualnet kernel {mode}: {stats(ts)}   iterations median {np.median(ok):.0f}"
+                     f" max {ok.max()}   failures {np.sum(its < 0)}   (window: {stats(wt)})")
+    reference = [solvers.make("exact", "high").solve(p).x for p in window]
+    results = {}
+    for mode in ("cold", "warm"):
+        for name in ["dualnet"] + names:
+            try:
+                r = solver_times(lambda n=name: solvers.make(n, "high"), window, mode == "warm",
+                                 reference)
+            except Exception as exc:  # a backend that cannot run here is reported, not fatal
+                lines.append(f"{name:24s} {mode}: skipped ({type(exc).__name__}: {exc})")
+                continue
+            results[(name, mode)] = r
+            lines.append(f"{name:24s} {mode}: {stats(r['times'])}   max |x - exact x| "
+                         f"{r['max_dx']:.1e}   not found {r['failed']}/{len(window)}")
+    lines += ratios(results, kernel)
+    return lines
+
+
+def ratios(results: dict, kernel: dict) -> list[str]:
+    """Fastest solver median (native, via qpsolvers) over the network's, per mode."""
+    lines = []
+    for mode in ("cold", "warm"):
+        net = results.get(("dualnet", mode))
+        for group, pick in (("native", lambda n: not n.startswith("qpsolvers:")),
+                            ("qpsolvers", lambda n: n.startswith("qpsolvers:"))):
+            cands = {n: float(np.median(r["times"])) for (n, m), r in results.items()
+                     if m == mode and n != "dualnet" and pick(n) and r["failed"] == 0}
+            if not cands:
+                lines.append(f"{mode} {group}: no QP solver solved every problem of the window")
+                continue
+            best = min(cands, key=cands.get)
+            line = (f"{mode} fastest {group} QP solver {best}: {cands[best] * 1e6:.2f} us = "
+                    f"{cands[best] / kernel[mode]:.1f} x the dualnet kernel")
+            if net is not None:
+                line += f", {cands[best] / float(np.median(net['times'])):.1f} x dualnet.solve"
+            lines.append(line)
+    return lines
+
+
+if __name__ == "__main__":
+    main()
