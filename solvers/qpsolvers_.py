@@ -22,6 +22,8 @@ from solvers.base import Result, Solver, Timer, backend_tolerance, guarded, warm
 #: Words in a backend's status text (or qpsolvers' warnings) -> our status, first match wins.
 _KEYWORDS = (("infeasib", "infeasible"), ("inconsistent", "infeasible"),
              ("iter", "max_iter"), ("time", "time_limit"))
+#: Defaults beyond the tolerance, so that `high` is reachable at all (as for native "osqp").
+_DEFAULTS: dict[str, dict[str, Any]] = {"osqp": {"max_iter": 100_000}}
 #: Distribution that provides each qpsolvers backend, for versions().
 _DISTRIBUTIONS = {"highs": "highspy", "proxqp": "proxsuite"}
 
@@ -51,7 +53,8 @@ class QpsolversSolver(Solver):
         self.backend = backend
         self.name = f"qpsolvers:{backend}"
         self.sparse = backend not in qpsolvers.dense_solvers
-        self.settings = {**backend_tolerance(backend, self.tolerance), **self.options}
+        self.settings = {**_DEFAULTS.get(backend, {}), **backend_tolerance(backend, self.tolerance),
+                         **self.options}
 
     def versions(self) -> dict[str, str]:
         dist = _DISTRIBUTIONS.get(self.backend, self.backend)

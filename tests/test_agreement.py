@@ -5,16 +5,24 @@ active, and infeasible v_d) and, once it is committed, the fixed `agreement_set(
 bench/generator.py. The network solvers ("dualnet*") are tested to their own tolerance in
 their own tests; "exact" is the reference; "pinv" is checked for what it claims.
 
-- `high`: found, and |x - x*|_inf <= 1e-6.
+- `high`: found, and |x - x*|_inf <= 1e-6. Where x* is degenerate (a joint at its bound with
+  a zero multiplier, or nearly so: max(slack, |mu|) < 1e-3) no KKT tolerance pins x to 1e-6:
+  P = I makes f 1-strongly convex, so a point with duality gap g is only known to lie within
+  sqrt(2 g) of x* (interior-point methods end there: g = 1e-9 gives ~1e-5). There the bound is
+  max(1e-6, sqrt(2 g)) with g the gap of the returned point.
 - `low`/`mid`: found; primal, dual residual and duality gap (qpsolvers' definitions) within
-  10 eps (backends test their own, scaled residuals); |x - x*|_inf within 10 times what those
-  residuals allow given the conditioning of the free columns (`metrics.x_tolerance`).
+  10 eps (backends test their own, scaled residuals); |x - x*|_inf within 10 times what the
+  residuals allow given the conditioning of the free columns (`metrics.x_tolerance`), plus the
+  sqrt(2 g) of the gap.
+- KNOWN_FAILURES: backend failures on named problems, which must stay honest (found False,
+  status not "optimal"); the test fails when one starts to succeed, so the list stays true.
 - infeasible problems: found False, no exception.
 - warm-started sequences give the same solutions as cold solves.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -29,6 +37,11 @@ SKIP = ("exact", "pinv")
 QP_SOLVERS = [n for n in solvers.available() if n not in SKIP and not n.startswith("dualnet")]
 SHAPES = (((7,), 3), ((6, 6), 3), ((6, 7, 8), 3), ((3, 5, 7, 9), 3), ((4, 4), 2), ((6,) * 3, 3))
 SCALES = (0.3, 0.8, 1.2, 2.0, 30.0)  # |v_d| / typical reach: inactive, active, infeasible
+#: (solver, problem name, preset) -> why the backend fails there (checked to still fail).
+KNOWN_FAILURES = {
+    ("qpsolvers:highs", "transport-k2-m6-0003", preset): "HiGHS 1.16: model status 'Solve error'"
+    for preset in ("mid", "high")
+}
 
 
 def random_qp(rng: np.random.Generator, ms: tuple[int, ...], n: int, scale: float) -> CoopQP:
@@ -39,13 +52,26 @@ def random_qp(rng: np.random.Generator, ms: tuple[int, ...], n: int, scale: floa
     return CoopQP(J, v * scale / np.linalg.norm(v), [-e for e in eta], eta)
 
 
-def _random_set() -> list[tuple[CoopQP, np.ndarray | None]]:
+Problem = tuple[str, CoopQP, np.ndarray | None, bool]  # name, qp, x* (None: infeasible), degenerate
+
+
+def _degenerate(qp: CoopQP, x: np.ndarray | None, z: np.ndarray | None) -> bool:
+    """x* has a joint whose bound is (nearly) weakly active: small slack and small multiplier."""
+    if x is None or z is None:
+        return False
+    slack = np.minimum(x - qp.lb, qp.ub - x)
+    return bool(np.min(np.maximum(slack, np.abs(z))) < 1e-3)
+
+
+def _random_set() -> list[Problem]:
     rng = np.random.default_rng(7)
     qps = [random_qp(rng, ms, n, s) for ms, n in SHAPES for s in SCALES]
-    return [(qp, exact_solve(qp).x) for qp in qps]
+    refs = [exact_solve(qp) for qp in qps]
+    return [(f"random-{i}", qp, r.x, _degenerate(qp, r.x, r.z_box))
+            for i, (qp, r) in enumerate(zip(qps, refs, strict=True))]
 
 
-def _agreement_set() -> list[tuple[CoopQP, np.ndarray | None]]:
+def _agreement_set() -> list[Problem]:
     generator = pytest.importorskip("bench.generator")
     if not hasattr(generator, "agreement_set"):
         pytest.skip("bench.generator has no agreement_set() yet")
@@ -53,40 +79,54 @@ def _agreement_set() -> list[tuple[CoopQP, np.ndarray | None]]:
         items = generator.agreement_set()
     except FileNotFoundError as exc:
         pytest.skip(f"agreement set not committed yet: {exc}")
-    return [(item.qp, item.solution) for item in items]
+    return [(item.name, item.qp, item.solution, _degenerate(item.qp, item.solution, item.z_box))
+            for item in items]
 
 
 @pytest.fixture(scope="module", params=["random", "agreement"])
-def problem_set(request) -> list[tuple[CoopQP, np.ndarray | None]]:
+def problem_set(request) -> list[Problem]:
     return _random_set() if request.param == "random" else _agreement_set()
 
 
 def test_set_covers_the_cases(problem_set):
     """The set has infeasible problems, active bounds and several k, m, n."""
-    feasible = [(qp, x) for qp, x in problem_set if x is not None]
+    feasible = [(qp, x) for _, qp, x, _ in problem_set if x is not None]
     assert len(feasible) < len(problem_set)
     active = [np.any(np.isclose(np.abs(x), np.abs(qp.ub))) for qp, x in feasible]
     assert any(active) and not all(active)
-    assert len({qp.k for qp, _ in problem_set}) >= 3
-    assert any(len(set(qp.ms)) > 1 for qp, _ in problem_set)
+    assert len({p[1].k for p in problem_set}) >= 3
+    assert any(len(set(p[1].ms)) > 1 for p in problem_set)
 
 
 def _solve_all(name: str, preset: str, problem_set):
     solver = solvers.make(name, preset)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # backends warn on every infeasible problem
-        return [solver.solve(qp) for qp, _ in problem_set]
+        return [solver.solve(p[1]) for p in problem_set]
+
+
+def _known_failure(name: str, problem: str, preset: str, res) -> bool:
+    """True (after checking the failure is reported honestly) for a listed backend failure."""
+    if (name, problem, preset) not in KNOWN_FAILURES:
+        return False
+    assert not res.found and res.status != "optimal", f"{name} now solves {problem}: unlist it"
+    return True
 
 
 @pytest.mark.parametrize("name", QP_SOLVERS)
 def test_high_matches_exact(name, problem_set):
     results = _solve_all(name, "high", problem_set)
-    for i, ((_qp, x_star), res) in enumerate(zip(problem_set, results, strict=True)):
+    for (label, qp, x_star, degenerate), res in zip(problem_set, results, strict=True):
         if x_star is None:
-            assert not res.found, f"{name} claims a solution of infeasible problem {i}"
+            assert not res.found, f"{name} claims a solution of infeasible problem {label}"
             continue
-        assert res.found and res.status == "optimal", (i, res.status, res.extras)
-        assert np.max(np.abs(res.x - x_star)) <= 1e-6, i
+        if _known_failure(name, label, "high", res):
+            continue
+        assert res.found and res.status == "optimal", (label, res.status, res.extras)
+        bound = 1e-6
+        if degenerate:
+            bound = max(bound, math.sqrt(2 * max(evaluate(qp, res, x_star, "high").duality_gap, 0)))
+        assert np.max(np.abs(res.x - x_star)) <= bound, (label, degenerate)
 
 
 @pytest.mark.parametrize("preset", ["low", "mid"])
@@ -94,19 +134,22 @@ def test_high_matches_exact(name, problem_set):
 def test_low_mid_keep_the_preset_promise(name, preset, problem_set):
     tol = solvers.get_preset(preset).eps_abs
     results = _solve_all(name, preset, problem_set)
-    for i, ((qp, x_star), res) in enumerate(zip(problem_set, results, strict=True)):
+    for (label, qp, x_star, _), res in zip(problem_set, results, strict=True):
         if x_star is None:
-            assert not res.found, i
+            assert not res.found, label
             continue
-        assert res.found, (i, res.status, res.extras)
+        if _known_failure(name, label, preset, res):
+            continue
+        assert res.found, (label, res.status, res.extras)
         m = evaluate(qp, res, x_star, preset)
-        assert max(m.primal_residual, m.dual_residual, m.duality_gap) <= 10 * tol, (i, m)
-        assert m.x_error <= 10 * x_tolerance(qp, x_star, tol), (i, m)
+        assert max(m.primal_residual, m.dual_residual, m.duality_gap) <= 10 * tol, (label, m)
+        bound = 10 * x_tolerance(qp, x_star, tol) + math.sqrt(2 * max(m.duality_gap, 0.0))
+        assert m.x_error <= bound, (label, m)
 
 
 def test_pinv_is_right_only_where_no_bound_is_active(problem_set):
     solver = solvers.make("pinv", "high")
-    for qp, x_star in problem_set:
+    for _, qp, x_star, _ in problem_set:
         res = solver.solve(qp)
         assert res.x is not None and qp.bound_violation(res.x) == 0.0
         if not res.extras["clipped"]:
