@@ -106,6 +106,15 @@ def _solver_duals(qp: CoopQP, result: Result) -> tuple[np.ndarray, np.ndarray] |
     return y, z
 
 
+def point_duals(qp: CoopQP, result: Result, x: np.ndarray, tol: float
+                ) -> tuple[np.ndarray, np.ndarray, str]:
+    """(y, z_box, source): the solver's duals where usable, else recovered from x."""
+    duals = _solver_duals(qp, result)
+    if duals is not None:
+        return duals[0], duals[1], "solver"
+    return (*recover_duals(qp, x, tol), "recovered")
+
+
 def kkt_residuals(qp: CoopQP, x: np.ndarray, y: np.ndarray, z_box: np.ndarray
                   ) -> tuple[float, float, float]:
     """(primal residual, dual residual, duality gap) of (x, y, z_box) by qpsolvers' formulas."""
@@ -128,11 +137,8 @@ def evaluate(qp: CoopQP, result: Result, reference: np.ndarray | None,
     x = usable_x(qp, result.x)
     if x is None:
         return NO_ANSWER
-    duals = _solver_duals(qp, result)
-    source = "solver"
-    if duals is None:
-        duals, source = recover_duals(qp, x, tol), "recovered"
-    primal, dual, gap = kkt_residuals(qp, x, *duals)
+    y, z_box, source = point_duals(qp, result, x, tol)
+    primal, dual, gap = kkt_residuals(qp, x, y, z_box)
     if reference is None:
         opt_gap = x_err = math.nan
     else:
@@ -210,7 +216,8 @@ def _free_sigma(J: np.ndarray, free: np.ndarray) -> float:
     return float(s[-1]) if s[-1] > s[0] * max(J.shape) * np.finfo(float).eps else 0.0
 
 
-def x_tolerance(qp: CoopQP, x_star: np.ndarray, tol: float) -> float:
+def x_tolerance(qp: CoopQP, x_star: np.ndarray, tol: float, x: np.ndarray | None = None,
+                z_box: np.ndarray | None = None) -> float:
     """How far from the exact x* an answer with primal and dual residuals <= tol may lie.
 
     Per arm, such an x is the exact solution of QP (5) with v_d moved by r_p (|r_p|_inf <= tol)
@@ -224,9 +231,18 @@ def x_tolerance(qp: CoopQP, x_star: np.ndarray, tol: float) -> float:
     only lowers sigma_n: the bound stays valid). The network (eq. 14) has r_d = 0 by
     construction and stops at |J_i theta_dot_i - v_d|_inf <= tol, which this covers. A
     rounding floor N eps_mach max(1, |x*|_inf) / sigma_n is added for the reference itself.
+
+    Residuals alone do not bound complementarity: an interior-point answer may keep a joint a
+    distance d_j short of a bound it presses with multiplier z_j, and the duality gap only
+    caps d_j |z_j|. Given the answer x and its z_box, each such joint adds
+    min(|z_j|, d_j (1 + |J e_j|_2 / sigma_n)): read as a linear-term perturbation of size
+    |z_j|, or as the bound moved by d_j (whose effect J_F^+ J e_j d_j adds to the joint's own).
     """
     worst = 0.0
-    for J, xs, lo, hi in zip(qp.jacobians, qp.split(x_star), qp.lower, qp.upper, strict=True):
+    xs_arm = qp.split(x) if x is not None else [None] * qp.k
+    zs_arm = qp.split(z_box) if z_box is not None else [None] * qp.k
+    for J, xs, lo, hi, xi, zi in zip(qp.jacobians, qp.split(x_star), qp.lower, qp.upper,
+                                     xs_arm, zs_arm, strict=True):
         n, m = J.shape
         gap = np.minimum(xs - lo, hi - xs)
         sigma = _free_sigma(J, gap > 0)
@@ -239,5 +255,22 @@ def x_tolerance(qp: CoopQP, x_star: np.ndarray, tol: float) -> float:
         if sigma == 0:  # J_i itself is rank-deficient: no finite bound holds
             return math.inf
         rounding = qp.size * np.finfo(float).eps * max(1.0, float(np.max(np.abs(xs))))
-        worst = max(worst, float(tol * np.sqrt(m) + (tol * np.sqrt(n) + rounding) / sigma))
+        slack = (0.0 if xi is None or zi is None
+                 else _complementarity(J, xi, zi, lo, hi, sigma, tol))
+        worst = max(worst, float(tol * np.sqrt(m) + (tol * np.sqrt(n) + rounding) / sigma
+                                 + slack))
     return worst
+
+
+def _complementarity(J: np.ndarray, x: np.ndarray, z: np.ndarray, lo: np.ndarray,
+                     hi: np.ndarray, sigma: float, tol: float) -> float:
+    """Sum over joints of min(|z_j|, c_j d_j), c_j = 1 + |J e_j| / sigma, d_j the distance from
+    x_j to the bound that z_j's sign names (eq. 6c: z_j > 0 at the upper, < 0 at the lower).
+
+    Capped at what a duality gap <= tol allows, sqrt(m tol max_j c_j) (min(a, c d) <=
+    sqrt(c a d), Cauchy-Schwarz, and sum_j d_j |z_j| <= gap), so made-up multipliers cannot
+    buy slack."""
+    d = np.where(z > 0, hi - x, np.where(z < 0, x - lo, 0.0)).clip(min=0.0)
+    c = 1.0 + np.linalg.norm(J, axis=0) / sigma
+    cap = np.sqrt(J.shape[1] * tol * float(np.max(c)))
+    return float(min(np.sum(np.minimum(np.abs(z), c * d)), cap))

@@ -502,8 +502,12 @@ def agreement(name: str, item, preset: str = "high") -> Agreement:
                          result.status, "" if ok else "claims a solution of an infeasible QP")
     x = metrics.usable_x(item.qp, result.x)
     tol = getattr(solver, "tol", solver.tolerance.eps_abs)  # the network's own stopping tol
-    bound = metrics.x_tolerance(item.qp, item.solution, float(tol))
-    err = math.inf if x is None else float(np.max(np.abs(x - item.solution)))
+    if x is None:
+        bound, err = metrics.x_tolerance(item.qp, item.solution, float(tol)), math.inf
+    else:
+        _, z_box, _ = metrics.point_duals(item.qp, result, x, float(tol))
+        bound = metrics.x_tolerance(item.qp, item.solution, float(tol), x, z_box)
+        err = float(np.max(np.abs(x - item.solution)))
     ok = bool(result.found and err <= bound)
     if not ok and not reason:
         reason = "not found" if not result.found else "x differs from the exact solution"
