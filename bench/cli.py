@@ -163,6 +163,9 @@ def _cmd_check(args: argparse.Namespace) -> int:
         print(f"{name:<24} {sum(r.ok for r in rs):>3}/{len(rs):<3} "
               f"{max(errs, default=float('nan')):>12.2e} "
               f"{max(ratios, default=float('nan')):>16.2e}")
+    for r in rows:
+        if r.ok and r.feasible and not r.found:
+            print(f"known miss: {r.solver} on {r.problem} (found=False): {r.reason}")
     bad = [r for r in rows if not r.ok]
     for r in bad:
         print(f"DISAGREE {r.solver} on {r.problem}: x error {r.x_error:.3e} (allowed "
