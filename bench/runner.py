@@ -102,9 +102,12 @@ class RunConfig:
     solvers: tuple[str, ...] | None = None
     presets: tuple[str, ...] = tuple(PRESETS)
     modes: tuple[str, ...] = MODES
-    count: int = 4
+    count: int = 3
     repeats: int = 3
     time_limit_s: float = 1.0
+    #: a solver whose warm-up takes longer than this is timed once per problem: its spread is
+    #: small against its time, and repeating it would crowd the grid out of its 3 minutes
+    long_solve_s: float = 0.01
     period_s: float = 0.01
     seed: int = 0
     solver_options: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -149,7 +152,7 @@ class RunConfig:
         return [n for n in solvers.available() if n not in HARNESS_ONLY | REFERENCE]
 
     def planned_solves(self) -> int:
-        """Solver calls the run will make (warm-up included), for the estimate."""
+        """Most solver calls the run will make (warm-up included; slow solvers make fewer)."""
         per_set = len(self.solver_names()) * len(self.presets) * len(self.modes)
         return len(self.sets()) * per_set * (self.count * self.repeats + 1)
 
@@ -371,7 +374,8 @@ def _run_job(pset, spec: SetSpec, name: str, preset: str, mode: str, cfg: RunCon
     options = cfg.solver_options.get(name, {})
     factory = lambda: solvers.make(name, preset, **options)  # noqa: E731
     warm_solver = factory() if mode == "warm" else None
-    timed_solve(warm_solver or factory, pset[0].qp, None, 1, cfg.time_limit_s)  # warm-up
+    warmup = timed_solve(warm_solver or factory, pset[0].qp, None, 1, cfg.time_limit_s)
+    repeats = 1 if warmup.wall[0] > cfg.long_solve_s else cfg.repeats
     if mode == "warm":
         warm_solver = factory()  # the warm-up must not seed the trajectory's first solve
     previous: Result | None = None
@@ -380,10 +384,10 @@ def _run_job(pset, spec: SetSpec, name: str, preset: str, mode: str, cfg: RunCon
             previous = None  # the chain is broken: the next solve starts cold
             continue
         if mode == "warm":
-            timing = timed_solve(warm_solver, item.qp, previous, cfg.repeats, cfg.time_limit_s)
+            timing = timed_solve(warm_solver, item.qp, previous, repeats, cfg.time_limit_s)
             previous = timing.result
         else:
-            timing = timed_solve(factory, item.qp, None, cfg.repeats, cfg.time_limit_s)
+            timing = timed_solve(factory, item.qp, None, repeats, cfg.time_limit_s)
         yield make_row(problem, spec.scenario, item, name, preset, mode, timing)
 
 
