@@ -72,7 +72,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                        "at k = 2, every solver, presets low/mid/high, cold and warm).")
     p.add_argument("--quick", action="store_true", help="a small subset for CI (~30 s)")
     p.add_argument("--config", help="TOML file whose keys are RunConfig fields")
-    p.add_argument("--scenario", type=str_list, help="comma-separated: transport,tracking,random")
+    p.add_argument("--scenario", type=str_list,
+                   help="comma-separated: transport,tracking,random,singular")
     p.add_argument("--k", type=int_list, help="arms for the random teams, e.g. 1,2,4")
     p.add_argument("--m", type=_m_list, help="joints per arm for the random teams, e.g. 6,7 "
                    "or 4-6-7 for a mixed team")
@@ -87,6 +88,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int)
     p.add_argument("--out", default="results", help="output folder (default: results)")
     p.add_argument("--resume", action="store_true", help="skip the rows already in the CSV")
+    p.add_argument("--isolate", action="store_true", help="solve in a worker process: a crash "
+                   "in a backend becomes an error row, an overrun kills the worker")
     p.set_defaults(func=_cmd_run)
 
 
@@ -128,7 +131,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     try:
         summary = runner.run(cfg, args.out, resume=args.resume, progress=bar.update,
-                             on_start=start)
+                             on_start=start, isolate=args.isolate)
     except KeyboardInterrupt:
         bar.close()
         csv_path = Path(args.out) / runner.CSV_NAME

@@ -51,6 +51,8 @@ COLUMNS = (
 KEY = ("problem", "solver", "settings", "mode")
 MODES = ("cold", "warm")
 PAPER_TASKS = ("transport", "tracking")
+#: Hard cases in the default grid (issue 5): near-singular J_i (bench.scenarios.singular_team).
+HARD_TASKS = ("singular",)
 K_SWEEP = (1, 2, 4, 8, 16, 32, 64)
 M_SWEEP = (4, 6, 7, 10, 15, 20, 30)
 SWEEP_M, SWEEP_K = 6, 2  # the k sweep runs at m = 6, the m sweep at k = 2
@@ -96,7 +98,7 @@ class RunConfig:
     """What to run. `solvers=None` means every available solver but the harness-only ones and
     the exact reference. `ks`/`ms` set the random-team sweeps (see `sets`)."""
 
-    scenarios: tuple[str, ...] = PAPER_TASKS + ("random",)
+    scenarios: tuple[str, ...] = PAPER_TASKS + ("random",) + HARD_TASKS
     ks: tuple[int, ...] | None = None
     ms: tuple[int | tuple[int, ...], ...] | None = None
     solvers: tuple[str, ...] | None = None
@@ -157,8 +159,8 @@ class RunConfig:
         return len(self.sets()) * per_set * (self.count * self.repeats + 1)
 
 
-QUICK = RunConfig(scenarios=PAPER_TASKS + ("random",), ks=(2, 8), ms=(6,), count=2, repeats=1,
-                  presets=("mid",))
+QUICK = RunConfig(scenarios=PAPER_TASKS + ("random",) + HARD_TASKS, ks=(2, 8), ms=(6,), count=2,
+                  repeats=1, presets=("mid",))
 
 
 def load_config(path: str | os.PathLike, base: RunConfig | None = None) -> RunConfig:
@@ -226,6 +228,8 @@ def timed_solve(solver: Solver | Callable[[], Solver], qp: CoopQP, warm: Result 
             t0 = time.perf_counter()
             try:
                 result = instance.solve(qp, warm)
+                if not isinstance(result, Result):
+                    raise TypeError(f"solve returned a {type(result).__name__}, not a Result")
             except Exception as exc:  # a fault is a row, not a dead run
                 result = Result.failure("error", f"{type(exc).__name__}: {exc}")
             elapsed = time.perf_counter() - t0
@@ -304,6 +308,57 @@ class RowWriter:
         self._file.close()
 
 
+class ResultsLock:
+    """`<csv>.lock` holding this run's host and PID, made atomically (O_EXCL): a second run into
+    the same results file is refused while the first is alive; a lock left by a dead run (or
+    an unreadable one) is taken over."""
+
+    def __init__(self, csv_path: Path) -> None:
+        self.path = Path(str(csv_path) + ".lock")
+        stamp = f"{platform.node()} {os.getpid()}\n"
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                owner = self._live_owner()
+                if owner:
+                    raise ValueError(
+                        f"another run ({owner}) is writing {csv_path}; wait for it to finish or "
+                        f"choose another --out (delete {self.path} if no run is active)."
+                    ) from None
+                self.path.unlink(missing_ok=True)  # stale: its run is gone
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(stamp)
+            self._mine = True
+            return
+        raise ValueError(f"could not take the lock {self.path}; another run keeps making it.")
+
+    def _live_owner(self) -> str:
+        """'PID n on host' if the lock's process is alive (or on another host), '' if stale."""
+        try:
+            host, pid_text = self.path.read_text(encoding="utf-8").split()
+            pid = int(pid_text)
+        except (OSError, ValueError):
+            return ""
+        if host != platform.node():
+            return f"PID {pid} on {host}"
+        if pid == os.getpid():
+            return f"PID {pid}, this process"
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return ""
+        except PermissionError:
+            pass  # alive, another user's
+        return f"PID {pid}"
+
+    def release(self) -> None:
+        if getattr(self, "_mine", False):
+            self.path.unlink(missing_ok=True)
+            self._mine = False
+
+
 def read_done(path: Path) -> set[tuple[str, ...]]:
     """Keys of the finished rows of a results CSV; refuses a file of another layout or one
     cut off mid-line (rather than merging into it silently)."""
@@ -366,28 +421,29 @@ def _jobs(cfg: RunConfig, names: Sequence[str]) -> Iterator[tuple[str, str, str]
 
 
 def _run_job(pset, spec: SetSpec, name: str, preset: str, mode: str, cfg: RunConfig,
-             done: set[tuple[str, ...]]) -> Iterator[dict[str, Any]]:
-    """Rows of one (problem set, solver, preset, mode), after one untimed warm-up solve."""
+             done: set[tuple[str, ...]], executor=None) -> Iterator[dict[str, Any]]:
+    """Rows of one (problem set, solver, preset, mode), after one untimed warm-up solve.
+    `executor` runs the solves (bench.isolate.InProcess by default, Isolated for --isolate)."""
+    from bench import isolate
+
     problems = [item.name for item in pset]
     if all((p, name, preset, mode) in done for p in problems):
         return
-    options = cfg.solver_options.get(name, {})
-    factory = lambda: solvers.make(name, preset, **options)  # noqa: E731
-    warm_solver = factory() if mode == "warm" else None
-    warmup = timed_solve(warm_solver or factory, pset[0].qp, None, 1, cfg.time_limit_s)
-    repeats = 1 if warmup.wall[0] > cfg.long_solve_s else cfg.repeats
-    if mode == "warm":
-        warm_solver = factory()  # the warm-up must not seed the trajectory's first solve
+    executor = executor or isolate.InProcess()
+    job = isolate.SolveSpec(name, preset, dict(cfg.solver_options.get(name, {})), mode)
+    warmup = executor.solve(job, pset[0].qp, None, 1, cfg.time_limit_s, new=True,  # warm-up
+                            deadline_s=max(isolate.WARMUP_DEADLINE_S, 10 * cfg.time_limit_s))
+    repeats = 1 if warmup.wall and warmup.wall[0] > cfg.long_solve_s else cfg.repeats
+    new = True  # the warm-up must not seed the trajectory's first solve
     previous: Result | None = None
     for problem, item in zip(problems, pset, strict=True):
         if (problem, name, preset, mode) in done:
             previous = None  # the chain is broken: the next solve starts cold
             continue
+        timing = executor.solve(job, item.qp, previous, repeats, cfg.time_limit_s, new=new)
+        new = False
         if mode == "warm":
-            timing = timed_solve(warm_solver, item.qp, previous, repeats, cfg.time_limit_s)
             previous = timing.result
-        else:
-            timing = timed_solve(factory, item.qp, None, repeats, cfg.time_limit_s)
         yield make_row(problem, spec.scenario, item, name, preset, mode, timing)
 
 
@@ -401,12 +457,17 @@ def harness_overhead(psets: Sequence, repeats: int = 20) -> dict[str, float]:
 
 def run(cfg: RunConfig, out: str | os.PathLike, resume: bool = False,
         progress: Callable[[int], None] | None = None,
-        on_start: Callable[[int], None] | None = None) -> RunSummary:
+        on_start: Callable[[int], None] | None = None, isolate: bool = False) -> RunSummary:
     """Run the grid into `out`/results.csv (rows as they finish) and `out`/meta.json.
 
     `on_start(total_jobs)` is called once the plan is known, `progress(1)` after each
-    (problem set, solver, preset, mode); the CLI hangs a progress bar on them.
+    (problem set, solver, preset, mode); the CLI hangs a progress bar on them. With
+    `isolate`, solves run in a worker process (bench.isolate.Isolated): a crash in a backend
+    becomes an "error" row and an overrun kills the worker. A lock file beside the CSV refuses
+    a second run into the same folder while this one is alive.
     """
+    from bench import isolate as iso
+
     t_start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -414,12 +475,18 @@ def run(cfg: RunConfig, out: str | os.PathLike, resume: bool = False,
     specs = cfg.sets()
     if resume:
         _check_same_sets(out / META_NAME, cfg)
-    writer = RowWriter(out / CSV_NAME, resume)
+    lock = ResultsLock(out / CSV_NAME)
+    try:
+        writer = RowWriter(out / CSV_NAME, resume)
+    except BaseException:
+        lock.release()
+        raise
     skipped = len(writer.done)
     written = 0
     if on_start:
         on_start(len(specs) * len(names) * len(cfg.presets) * len(cfg.modes))
     psets = []
+    executor = iso.Isolated() if isolate else iso.InProcess()
     try:
         with threadpool_limits(1):
             for spec in specs:
@@ -428,7 +495,8 @@ def run(cfg: RunConfig, out: str | os.PathLike, resume: bool = False,
                 gc.collect()
                 gc.freeze()  # long-lived objects out of the way: later collections stay short
                 for name, preset, mode in _jobs(cfg, names):
-                    for row in _run_job(pset, spec, name, preset, mode, cfg, writer.done):
+                    for row in _run_job(pset, spec, name, preset, mode, cfg, writer.done,
+                                        executor):
                         writer.write(row)
                         written += 1
                     if progress:
@@ -436,7 +504,9 @@ def run(cfg: RunConfig, out: str | os.PathLike, resume: bool = False,
             overhead = harness_overhead(psets) if psets else {}
             blas = threadpool_info()
     finally:
+        executor.close()
         writer.close()
+        lock.release()
         gc.unfreeze()
     meta_path = out / META_NAME
     meta = {
@@ -444,7 +514,7 @@ def run(cfg: RunConfig, out: str | os.PathLike, resume: bool = False,
         "blas_threads": [{k: v for k, v in lib.items() if k in ("internal_api", "num_threads",
                                                                 "version")} for lib in blas],
         "solvers": {n: _versions(n) for n in names}, "config": _config_dict(cfg),
-        "harness_overhead": overhead, "sets": [s.label for s in specs],
+        "harness_overhead": overhead, "sets": [s.label for s in specs], "isolate": isolate,
         "rows": written + skipped, "wall_s": time.perf_counter() - t_start,
     }
     meta_path.write_text(json.dumps(meta, indent=2, default=str) + "\n", encoding="utf-8")

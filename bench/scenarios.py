@@ -13,6 +13,7 @@ the payload's centre (their x axis points at it), a choice the paper leaves open
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -27,7 +28,7 @@ from bench.trajectories import CirclePath, SquarePath
 
 Trajectory = SquarePath | CirclePath
 
-SCENARIO_NAMES = ("transport", "tracking", "random")
+SCENARIO_NAMES = ("transport", "tracking", "random", "singular")
 
 #: Paper Section 5.1: bases and handle offsets (payload centre to handle).
 TRANSPORT_BASES = ((-0.7, 0.0, 0.0), (0.7, 0.0, 0.0))
@@ -267,15 +268,54 @@ def random_team(k: int, m: int | Sequence[int] = 6, seed: int = 0, speed_scale: 
                     eps=eps, joint_limits=joint_limits, c0=c0)
 
 
+#: The singular team (issue 5): two Puma 560 facing each other, one stretched straight up,
+#: one stretched out horizontally: both position Jacobians nearly lose rank (sigma_3 ~ 9e-3).
+SINGULAR_BASES = ((-0.5, 0.0, 0.0), (0.5, 0.0, 0.0))
+SINGULAR_Q = ((0.0, np.pi / 2, -np.pi / 2, 0.0, 0.0, 0.0), (0.0, 0.0, -np.pi / 2, 0.0, 0.0, 0.0))
+#: 0.25 x 0.04 m/s: at this speed the exact reference certifies every item of a lap; at 0.5 the
+#: first QP needs 0.99 rad/s of the 1 rad/s allowed and the following ones are infeasible.
+SINGULAR_SPEED_SCALE = 0.25
+
+
+def singular_team(speed_scale: float = SINGULAR_SPEED_SCALE, eta: float = 1.0, eps: float = 1e-3,
+                  joint_limits: bool = False, c0: float = 1.0) -> Scenario:
+    """A hard case, not a paper task: two Puma 560 starting at near-singular poses, where J_i
+    (eq. 2) nearly loses rank and QP (5) needs large joint speeds.
+
+    Arm 1 stands at (-0.5, 0, 0) stretched straight up, q = (0, pi/2, -pi/2, 0, 0, 0); arm 2 at
+    (0.5, 0, 0) stretched out horizontally, q = (0, 0, -pi/2, 0, 0, 0); both face the origin.
+    sigma_3(J_i) is about 9e-3 for both (the d3 offset keeps them off exact rank 2). The grasp
+    offsets are where the end-effectors are; the reference point runs a 0.3 m circle in the
+    plane x = const at 0.04 m/s times speed_scale, starting along +y and turning down.
+    """
+    arms = tuple(puma560(facing_base(b), name=f"puma560-stretched-{i + 1}")
+                 for i, b in enumerate(SINGULAR_BASES))
+    q0 = tuple(_readonly(q) for q in SINGULAR_Q)
+    ee = np.array([arm.fk(q) for arm, q in zip(arms, q0, strict=True)])
+    start = ee.mean(axis=0)
+    path = CirclePath(RANDOM_DIAMETER, RANDOM_SPEED, speed_scale, rotation=np.eye(3),
+                      centre=tuple(start - np.array([0.0, 0.0, RANDOM_DIAMETER / 2])))
+    lo, hi = _eta(arms, eta)
+    return Scenario("singular", arms, q0, tuple(ee - start), path, lo, hi, eps=eps,
+                    joint_limits=joint_limits, c0=c0)
+
+
 def make_scenario(name: str, k: int | None = None, m: int | Sequence[int] | None = None,
                   seed: int = 0, **kw) -> Scenario:
-    """A scenario by name: "transport" (k = 2, m = 6), "tracking" (k = 3, m = 6) or "random"
-    (k default 4, m default 6); further keywords go to the builder (speed_scale, eta, ...)."""
+    """A scenario by name: "transport" (k = 2, m = 6), "tracking" (k = 3, m = 6), "random"
+    (k default 4, m default 6) or "singular" (k = 2, m = 6, `singular_team`); further keywords
+    go to the builder (speed_scale, eta, ...)."""
+    paper = {"transport": (paper_transport, 2), "tracking": (paper_tracking, 3),
+             "singular": (singular_team, 2)}
+    if name != "random" and name not in paper:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}.")
+    accepted = inspect.signature(random_team if name == "random" else paper[name][0]).parameters
+    unknown = sorted(set(kw) - set(accepted) - {"k", "m", "seed"})
+    if unknown:
+        raise ValueError(f"unknown option(s) {', '.join(unknown)} for scenario {name!r}; "
+                         f"accepted: {', '.join(p for p in accepted if p not in ('k', 'm'))}.")
     if name == "random":
         return random_team(4 if k is None else k, 6 if m is None else m, seed=seed, **kw)
-    paper = {"transport": (paper_transport, 2), "tracking": (paper_tracking, 3)}
-    if name not in paper:
-        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_NAMES)}.")
     build, k_paper = paper[name]
     if k not in (None, k_paper):
         raise ValueError(f"the {name} task has k = {k_paper} arms, got k = {k}.")

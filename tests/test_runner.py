@@ -201,7 +201,8 @@ def test_resume_refuses_a_cut_line_or_another_header(tmp_path):
 def test_default_grid_and_sweeps():
     labels = [s.label for s in runner.RunConfig().sets()]
     assert labels[:2] == ["transport", "tracking"]
-    assert len(labels) == 2 + 7 + 7 - 1  # (k=2, m=6) is in both sweeps once
+    assert len(labels) == 2 + 7 + 7 - 1 + 1  # (k=2, m=6) is in both sweeps once; singular
+    assert labels[-1] == "singular"
     assert "random-k64-m6" in labels and "random-k2-m30" in labels
     only_k = runner.RunConfig(scenarios=("random",), ks=(1, 4)).sets()
     assert [s.label for s in only_k] == ["random-k1-m6", "random-k4-m6"]
