@@ -139,6 +139,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"interrupted: {kept} finished rows kept in {csv_path}; rerun the same command "
               "with --resume to complete it.", file=sys.stderr)
         return 130
+    except BaseException:
+        bar.close()  # the error message gets a line of its own
+        raise
     bar.close()
     print(f"wrote {summary.rows} rows ({summary.skipped} already done) to {summary.csv} and "
           f"{summary.meta} in {summary.wall_s:.1f} s")

@@ -222,11 +222,11 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
     Items are named "<scenario>-k<k>-m<m>-<j:04d>" (m joined by "_" for mixed teams; a random
     team's seed goes before the index, "random-k4-m6-seed0-0007").
     """
-    if not (np.isfinite(period_s) and period_s > 0):
-        raise ValueError(f"period_s must be a positive finite time in s, got {period_s}.")
+    if not (_is_number(period_s) and np.isfinite(period_s) and period_s > 0):
+        raise ValueError(f"period_s must be a positive finite time in s, got {period_s!r}.")
     for what, value in (("count", count), ("stride", stride)):
-        if int(value) != value or value < 1:
-            raise ValueError(f"{what} must be a positive integer, got {value}.")
+        if not (_is_number(value) and np.isfinite(value) and int(value) == value and value >= 1):
+            raise ValueError(f"{what} must be a positive integer, got {value!r}.")
     if isinstance(scenario, str):
         from bench.scenarios import make_scenario
 
@@ -263,6 +263,11 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
             "period_s": float(period_s), "stride": int(stride), "ms": ms,
             **_jsonable(scenario_kw)}
     return ProblemSet(scenario.name, float(period_s), items, meta)
+
+
+def _is_number(value: Any) -> bool:
+    """A real number (not a bool, string or None)."""
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
 
 
 def _jsonable(kw: dict[str, Any]) -> dict[str, Any]:

@@ -120,6 +120,12 @@ class RunConfig:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}.")
         if not (self.time_limit_s > 0 and math.isfinite(self.time_limit_s)):
             raise ValueError(f"time_limit_s must be positive and finite, got {self.time_limit_s}.")
+        from bench.scenarios import SCENARIO_NAMES
+
+        unknown = [s for s in self.scenarios if s not in SCENARIO_NAMES]
+        if unknown:
+            raise ValueError(f"unknown scenario(s) {', '.join(map(str, unknown))}; choose from "
+                             f"{', '.join(SCENARIO_NAMES)}.")
         bad = [m for m in self.modes if m not in MODES]
         if bad:
             raise ValueError(f"unknown mode(s) {bad}; choose from {', '.join(MODES)}.")

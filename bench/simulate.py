@@ -84,6 +84,9 @@ class SimRecord:
 
 
 def _check_horizon(scenario, duration_s: float | None) -> float:
+    if not hasattr(scenario, "trajectory") or not hasattr(scenario, "q0"):
+        raise ValueError(f"scenario must be a bench.scenarios.Scenario (see make_scenario), "
+                         f"got {type(scenario).__name__}.")
     full = float(scenario.trajectory.duration_s)
     if duration_s is None:
         return full
@@ -275,6 +278,8 @@ def simulate_network(
         raise ValueError(f"record_dt must be a positive number of seconds, got {record_dt}.")
     ode = _NetworkODE(scenario, eps, float(feedback_gain))
     lam0 = [np.zeros(3)] * ode.k if lam0 is None else [np.asarray(v, float) for v in lam0]
+    if len(lam0) != ode.k or any(v.shape != (3,) or not np.all(np.isfinite(v)) for v in lam0):
+        raise ValueError(f"lam0 must be k = {ode.k} finite vectors of shape (3,), one per arm.")
     z = np.concatenate([*(np.asarray(q, float) for q in scenario.q0), *lam0])
     grid = np.arange(0.0, horizon + 0.5 * record_dt, record_dt)
     grid = np.unique(np.concatenate([grid[grid <= horizon], [horizon]]))
@@ -374,6 +379,8 @@ def simulate_sampled(
         raise ValueError(f"period_s must be a positive number of seconds, got {period_s}.")
     solver_obj = make(solver, preset, **(options or {})) if isinstance(solver, str) else solver
     name = solver if isinstance(solver, str) else getattr(solver_obj, "name", "?")
+    if substeps is not None and not (isinstance(substeps, int) and substeps >= 1):
+        raise ValueError(f"substeps must be a positive integer, got {substeps!r}.")
     sub = substeps or max(1, int(round(period_s / 1e-3)))
     bounds = _bounds_fn(scenario)
     thetas = [np.array(q, dtype=float) for q in scenario.q0]
