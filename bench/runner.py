@@ -36,6 +36,7 @@ import solvers
 from bench import metrics
 from bench.problem import CoopQP
 from solvers.base import PRESETS, Result, Solver
+from solvers.null import NullSolver
 
 CSV_NAME = "results.csv"
 META_NAME = "meta.json"
@@ -57,23 +58,11 @@ K_SWEEP = (1, 2, 4, 8, 16, 32, 64)
 M_SWEEP = (4, 6, 7, 10, 15, 20, 30)
 SWEEP_M, SWEEP_K = 6, 2  # the k sweep runs at m = 6, the m sweep at k = 2
 #: Solvers that exist for the harness and tests, never part of a default grid.
-HARNESS_ONLY = frozenset({"null"})
+HARNESS_ONLY = frozenset({"null"})  # registered harness-only in solvers/null.py
 #: Reference solvers skipped by default (their rows would compare the reference with itself).
 REFERENCE = frozenset({"exact"})
 
 
-# --- the harness solver --------------------------------------------------------------------
-class NullSolver(Solver):
-    """Returns zeros at once: its runtime is the harness's own overhead per solve."""
-
-    name = "null"
-
-    def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
-        return Result(x=np.zeros(qp.size), found=False, status="error",
-                      extras={"reason": "null solver: measures harness overhead only"})
-
-
-solvers.register("null", NullSolver)
 
 
 # --- configuration -------------------------------------------------------------------------
@@ -151,7 +140,7 @@ class RunConfig:
     def solver_names(self) -> list[str]:
         if self.solvers is not None:
             names = list(self.solvers)
-            known = solvers.available()
+            known = solvers.available(include_harness=True)
             bad = [n for n in names if n not in known]
             if bad:
                 raise ValueError(f"unknown solver(s) {', '.join(bad)}; available: "

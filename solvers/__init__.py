@@ -26,21 +26,30 @@ _MODULES = (
     "solvers.clarabel_",
     "solvers.cvxpy_",
     "solvers.qpsolvers_",
+    "solvers.null",
 )
 
 _FACTORIES: dict[str, Callable[..., Solver]] = {}
 _MISSING: dict[str, str] = {}
+_HARNESS_ONLY: set[str] = set()
 _loaded = False
 
 
-def register(name: str, factory: Callable[..., Solver]) -> None:
-    """Add a solver under `name`; `factory(preset=..., **options)` makes one."""
+def register(name: str, factory: Callable[..., Solver], harness_only: bool = False) -> None:
+    """Add a solver under `name`; `factory(preset=..., **options)` makes one.
+
+    A harness-only solver (the null solver) can be made by name but is not listed by
+    `available()`, so no grid or test that loops over the solvers picks it up by accident.
+    """
     _FACTORIES[name] = factory
+    if harness_only:
+        _HARNESS_ONLY.add(name)
 
 
 def unregister(name: str) -> None:
     """Remove a solver (used by tests that register test-only solvers)."""
     _FACTORIES.pop(name, None)
+    _HARNESS_ONLY.discard(name)
 
 
 def _load() -> None:
@@ -57,10 +66,10 @@ def _load() -> None:
             _MISSING[module.removeprefix("solvers.").rstrip("_")] = str(exc)
 
 
-def available() -> list[str]:
+def available(include_harness: bool = False) -> list[str]:
     """Names of the solvers whose backends import, in registration order."""
     _load()
-    return list(_FACTORIES)
+    return [n for n in _FACTORIES if include_harness or n not in _HARNESS_ONLY]
 
 
 def unavailable() -> dict[str, str]:
