@@ -9,16 +9,23 @@ piecewise-quadratic function of lambda in R^n
 whose gradient is v_d - J g(-J^T lambda), so its minimisers are the roots of eq. (12),
 J g(-J^T lambda) = v_d, with g the clip of eq. (8). We find that root by semismooth Newton:
 the generalised Hessian is J D J^T, D the indicator of the joints g leaves free, regularised
-by |F| (a Levenberg-Marquardt term, which keeps rank-deficient pieces solvable and the local
-rate quadratic), with an Armijo line search on phi. Then theta_dot = g(-J^T lambda) (eq. 10)
-and mu = -theta_dot - J^T lambda (eq. 9), which satisfy stationarity (6a), the bounds and the
-complementarity (6c) by construction; only the equality (6b) is left to certify.
+by |F| min(1, |F|) (a Levenberg-Marquardt term decreasing to zero: it keeps rank-deficient
+pieces solvable, and unlike a term of |F| it does not swamp a near-singular J D J^T, whose
+eigenvalues are sigma_min^2 ~ 1e-5 on a stretched-out arm), with an Armijo line search on
+phi. Then theta_dot = g(-J^T lambda) (eq. 10) and mu = -theta_dot - J^T lambda (eq. 9),
+which satisfy stationarity (6a), the bounds and the complementarity (6c) by construction;
+only the equality (6b) is left to certify.
 
-The constraints are linear, so a feasible (5) always has multipliers: Newton fails to converge
+The constraints are linear, so a feasible (5) always has multipliers: Newton diverges
 only when phi is unbounded below, i.e. the QP is infeasible. Then lambda drifts along a Farkas
 direction d with sigma_box(J^T d) < d^T v_d, which proves it; where no certificate shows up in
 time an LP (HiGHS) decides, and a feasible verdict there is reported as a numerical failure
 ("unconverged"), never as an answer.
+
+Last resort, when Newton stalls on a feasible QP (an ill-conditioned piece): a primal
+active-set method (Nocedal & Wright, Alg. 16.3) on the small QP of that arm, started from the
+LP's feasible point, whose equality-constrained subproblems are solved by least squares (min
+norm, so a rank-deficient J_F is fine); its answer is certified like Newton's, KKT to KKT_TOL.
 """
 
 from __future__ import annotations
@@ -88,8 +95,9 @@ def farkas_margin(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     return float(d @ v - np.sum(np.maximum(c * lo, c * hi)))
 
 
-def _lp_feasible(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-    """min |J x - v|_1 over the box (HiGHS): 0 when (5) is feasible for this arm."""
+def _lp_feasible(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 ) -> tuple[float, np.ndarray]:
+    """min |J x - v|_1 over the box (HiGHS) and its minimiser: 0 when (5) is feasible."""
     n, m = J.shape
     # variables [x (m), r+ (n), r- (n)]: J x - r+ + r- = v, r >= 0
     c = np.concatenate([np.zeros(m), np.ones(2 * n)])
@@ -98,7 +106,7 @@ def _lp_feasible(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -
     res = linprog(c, A_eq=A_eq, b_eq=v, bounds=bounds, method="highs")
     if res.status != 0:  # HiGHS failing on a 3-row LP is a bug worth surfacing
         raise RuntimeError(f"LP feasibility check failed: {res.message}")
-    return float(res.fun)
+    return float(res.fun), np.clip(res.x[:m], lo, hi)
 
 
 def _newton(J, v, lo, hi, lam, max_iter):
@@ -120,7 +128,9 @@ def _newton(J, v, lo, hi, lam, max_iter):
         if it >= 3 and farkas_margin(J, v, lo, hi, -lam) > certain:
             return lam, x, res, it, False  # lambda has drifted along a Farkas direction
         Jf = J[:, (s > lo) & (s < hi)]
-        M = Jf @ Jf.T + float(np.linalg.norm(F)) * eye
+        nF = float(np.linalg.norm(F))
+        JJ = Jf @ Jf.T
+        M = JJ + (nF * min(1.0, nF) + 1e-13 * (1.0 + np.trace(JJ))) * eye
         step = np.linalg.solve(M, F)
         trial = lam + step
         if _residual(J, v, lo, hi, trial) <= 0.5 * res:
@@ -140,6 +150,52 @@ def _newton(J, v, lo, hi, lam, max_iter):
             break  # no decrease left: the piece is flat to rounding
         lam, phi = trial, phi_t
     return lam, x, res, it, False
+
+
+def _eqp(J, v, lo, hi, fixed, at_hi):
+    """Minimiser of |x|^2/2 s.t. J x = v, x_W at its bounds (W = fixed), and its lambda."""
+    x = np.where(at_hi, hi, lo) * fixed
+    free = ~fixed
+    Jf = J[:, free]
+    x[free] = np.linalg.lstsq(Jf, v - J[:, fixed] @ x[fixed], rcond=None)[0]
+    # x_F = -J_F^T lambda (6a on the free joints): x_F is in the range of J_F^T (min norm)
+    lam = np.linalg.lstsq(-Jf.T, x[free], rcond=None)[0] if free.any() else np.zeros(len(v))
+    return x, lam
+
+
+def _active_set(J, v, lo, hi, x0, max_iter):
+    """Primal active-set method from a feasible x0; (x, lambda, iterations) once the KKT
+    conditions (6) hold to KKT_TOL, None otherwise (cycling or an inconsistent start)."""
+    span = np.maximum(hi - lo, 1.0)
+    tight = 1e-12 * span
+    x = x0.copy()
+    at_hi = x >= hi - tight
+    fixed = at_hi | (x <= lo + tight)
+    for it in range(max_iter):
+        target, lam = _eqp(J, v, lo, hi, fixed, at_hi)
+        p = target - x
+        if np.max(np.abs(p), initial=0.0) <= 1e-14 * (1.0 + np.max(np.abs(x))):
+            mu = -target - J.T @ lam  # eq. (9); sign: >= 0 at an upper bound, <= 0 at a lower
+            wrong = np.where(fixed & (lo < hi), np.where(at_hi, -mu, mu), -np.inf)
+            if np.max(wrong, initial=-np.inf) <= KKT_TOL * (1.0 + np.max(np.abs(mu))):
+                ok = (kkt_residual(J, v, target) <= KKT_TOL and np.all(target >= lo - tight)
+                      and np.all(target <= hi + tight))
+                return (np.clip(target, lo, hi), lam, it) if ok else None
+            j = int(np.argmax(wrong))  # the most wrongly signed bound leaves the working set
+            fixed[j] = at_hi[j] = False
+            continue
+        # longest step toward the subproblem's minimiser that keeps every free joint in bounds
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(p > 0, (hi - x) / p, np.where(p < 0, (lo - x) / p, np.inf))
+        room[fixed] = np.inf
+        j = int(np.argmin(room))
+        if room[j] >= 1.0:
+            x = target
+            continue
+        x = x + max(room[j], 0.0) * p
+        fixed[j], at_hi[j] = True, p[j] > 0
+        x[j] = hi[j] if at_hi[j] else lo[j]
+    return None
 
 
 def solve_module(J: np.ndarray, v_d: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -166,8 +222,13 @@ def solve_module(J: np.ndarray, v_d: np.ndarray, lower: np.ndarray, upper: np.nd
         if farkas_margin(J, v, lo, hi, d) > KKT_TOL * (1.0 + np.max(np.abs(v))):
             return ModuleSolution(None, None, None, False, iters, kkt, "infeasible",
                                   d / np.linalg.norm(d))
-    if _lp_feasible(J, v, lo, hi) > KKT_TOL * (1.0 + np.max(np.abs(v))):
+    gap, x0 = _lp_feasible(J, v, lo, hi)
+    if gap > KKT_TOL * (1.0 + np.max(np.abs(v))):
         return ModuleSolution(None, None, None, False, iters, kkt, "infeasible")
+    found = _active_set(J, v, lo, hi, x0, 20 * J.shape[1] + 50)
+    if found is not None:
+        x, lam, more = found
+        return ModuleSolution(x, lam, -x - J.T @ lam, True, iters + more, kkt_residual(J, v, x))
     return ModuleSolution(None, None, None, False, iters, kkt, "unconverged")
 
 

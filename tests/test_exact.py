@@ -147,3 +147,20 @@ def test_one_infeasible_arm_makes_the_qp_infeasible():
     res = exact_solve(qp)
     assert res.status == "infeasible" and not res.found and res.x is None
     assert res.extras["module_status"] == ["infeasible", "optimal"]
+
+
+def test_active_set_last_resort_alone_matches_clarabel(random_cases):
+    # max_iter=0: Newton gives up at once, so the LP start + primal active-set method decide
+    solved = 0
+    for kind, J, v, lo, hi in random_cases[:100]:
+        if "infeasible" in kind:
+            continue
+        sol = solve_module(J, v, lo, hi, max_iter=0)
+        assert sol.feasible and sol.status == "optimal" and sol.kkt <= KKT_TOL, kind
+        np.testing.assert_allclose(sol.theta_dot + J.T @ sol.lam + sol.mu, 0.0, atol=1e-12)
+        x = sol.theta_dot
+        assert np.all(sol.mu[x < hi - 1e-12] <= 1e-12) and np.all(sol.mu[x > lo + 1e-12] >= -1e-12)
+        ref = _qpsolvers(CoopQP((J,), v, (lo,), (hi,)), "clarabel")
+        np.testing.assert_allclose(x, ref.x, atol=1e-7, err_msg=kind)
+        solved += 1
+    assert solved >= 50

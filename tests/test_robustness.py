@@ -13,6 +13,7 @@ import warnings
 
 import numpy as np
 import pytest
+import qpsolvers
 
 import solvers
 from bench import cli, generator, metrics, report, runner, scenarios, simulate
@@ -409,8 +410,13 @@ def test_singular_scenario_is_in_the_default_grid_and_generates():
     assert m.primal_residual <= 1e-9
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError,
-                   reason="exact reference: Newton on eq. (12) does not certify a feasible "
-                   "near-singular QP at t = 0.22 s (Clarabel and ProxSuite solve it)")
 def test_exact_reference_along_the_singular_task():
-    generator.problem_set("singular", count=23, period_s=0.01)
+    # near-singular (sigma_min ~ 9e-3) and feasible all along: Newton used to stall at 0.22 s
+    ps = generator.problem_set("singular", count=40, period_s=0.01)
+    assert len(ps) == 40 and all(it.feasible for it in ps if it.t <= 0.22)
+    for it in ps:  # certified answers, and infeasible verdicts that quadprog confirms
+        if it.feasible:
+            m = metrics.evaluate(it.qp, exact_solve(it.qp), it.solution, "high")
+            assert m.primal_residual <= 1e-9, it.name
+        else:
+            assert not qpsolvers.solve_problem(it.qp.stacked(), solver="quadprog").found, it.name
