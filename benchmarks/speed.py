@@ -48,7 +48,7 @@ def roll_out(period_s: float, arm: int) -> list[CoopQP]:
         for i, (J, lo, hi) in enumerate(zip(qp.jacobians, qp.lower, qp.upper, strict=True)):
             theta = np.empty(J.shape[1])
             _, code, _ = kernels.euler(np.ascontiguousarray(J), qp.v_d, lo, hi, lam[i], theta, TOL,
-                                    0.0, 10**6)
+                                       TOL / qp.k, 0.0, 10**6)  # the team's stopping rule
             if code != kernels.OPTIMAL:
                 raise RuntimeError(f"the network failed at t = {s * period_s} s (code {code}).")
             q[i] = q[i] + period_s * theta
@@ -70,7 +70,7 @@ def kernel_times(qps: list[CoopQP], warm: bool, repeats: int) -> tuple[np.ndarra
                np.array(p.upper[0])) for p in qps]
     theta = np.empty(arrays[0][0].shape[1])
     start = np.zeros(3)
-    kernels.euler(*arrays[0], start, theta, TOL, 0.0, 10**6)  # converged state of period 0
+    kernels.euler(*arrays[0], start, theta, TOL, TOL, 0.0, 10**6)  # converged at period 0
     times, iters = [], []
     euler, perf = kernels.euler, time.perf_counter
     for _ in range(repeats):
@@ -80,7 +80,7 @@ def kernel_times(qps: list[CoopQP], warm: bool, repeats: int) -> tuple[np.ndarra
             if not warm:
                 lam[:] = 0.0
             t0 = perf()
-            its, code, _ = euler(J, v, lo, hi, lam, theta, TOL, 0.0, 10**6)
+            its, code, _ = euler(J, v, lo, hi, lam, theta, TOL, TOL, 0.0, 10**6)  # k = 1
             t_run[k] = perf() - t0
             i_run[k] = its if code == kernels.OPTIMAL else -1
         times.append(t_run)
@@ -129,7 +129,8 @@ def main() -> None:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.2f}; timer cost {timer_cost() * 1e9:.0f} ns")
     print(f"5.1 square, Puma 560 arm {args.arm}, period {args.period_s * 1e3:g} ms, "
-          f"{len(qps)} periods; tolerance {TOL:g} on |J theta_dot - v_d|_inf")
+          f"{len(qps)} periods; tolerance {TOL:g} on |J theta_dot - v_d|_inf and on "
+          "|lambda^T (J theta_dot - v_d)| (the duality gap of these k = 1 QPs)")
 
     with threadpool_limits(1):
         gc.disable()

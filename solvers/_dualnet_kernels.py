@@ -5,7 +5,9 @@ Each kernel integrates, in network time tau = t / eps,
     d(lambda)/d(tau) = J g(-J^T lambda) - v_d          (eq. 14a)
 
 in place on `lam`, writes the output theta_dot = g(-J^T lambda) (eq. 14b) into `theta` and
-returns (iterations, status code, alpha); alpha <= 0 asks for `default_step`. Plain loops,
+returns (iterations, status code, alpha); alpha <= 0 asks for `default_step`. A module stops as
+converged when |r|_inf <= tol and |lambda^T r| <= gap_tol, r = J theta - v_d (the rule and
+its derivation from the duality gap are in `solvers.dualnet`). Plain loops,
 fastmath off, so the results match the numpy reference in `solvers.dualnet` to rounding.
 Every check of the Farkas certificate of infeasibility costs about one step, so it runs
 every `CERT_EVERY` steps only.
@@ -104,13 +106,14 @@ def _field3_scalar(J, v, lo, hi, l0, l1, l2, theta):
 
 
 @njit(cache=True)
-def _euler3(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
+def _euler3(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter):
     """`euler` for n = 3 with the state in registers (the common case: position control)."""
     l0, l1, l2 = lam[0], lam[1], lam[2]
     it, code = 0, MAX_ITER
     while True:
         r0, r1, r2 = _field3_scalar(J, v, lo, hi, l0, l1, l2, theta)
-        if max(abs(r0), abs(r1), abs(r2)) <= tol:
+        if max(abs(r0), abs(r1), abs(r2)) <= tol and \
+                abs(l0 * r0 + l1 * r1 + l2 * r2) <= gap_tol:
             code = OPTIMAL
             break
         if it % CERT_EVERY == CERT_EVERY - 1 and _certifies3(J, v, lo, hi, r0, r1, r2):
@@ -180,9 +183,18 @@ def _certifies3(J, v, lo, hi, r0, r1, r2):
 
 
 @njit(cache=True)
-def _stop(J, v, lo, hi, worst, r, it, tol, max_iter):
+def _gap(lam, r):
+    """lambda^T r, summed in order (as numpy's pairwise sum does for n < 8)."""
+    acc = 0.0
+    for i in range(lam.shape[0]):
+        acc += lam[i] * r[i]
+    return acc
+
+
+@njit(cache=True)
+def _stop(J, v, lo, hi, worst, r, lam, it, tol, gap_tol, max_iter):
     """The status to stop with after step `it` (residual |r|_inf = worst), or -1: go on."""
-    if worst <= tol:
+    if worst <= tol and abs(_gap(lam, r)) <= gap_tol:
         return OPTIMAL
     if it % CERT_EVERY == CERT_EVERY - 1 and certifies_infeasible(J, v, lo, hi, r):
         return INFEASIBLE
@@ -192,17 +204,18 @@ def _stop(J, v, lo, hi, worst, r, it, tol, max_iter):
 
 
 @njit(cache=True)
-def euler(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
+def euler(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter):
     """Forward Euler, the discrete-time network: lam += alpha (J g(-J^T lam) - v)."""
     n = J.shape[0]
     if alpha <= 0.0:
         alpha = default_step(J, False)
     if n == 3:
-        return _euler3(J, v, lo, hi, lam, theta, tol, alpha, max_iter)
+        return _euler3(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter)
     r = np.empty(n)
     it = 0
     while True:
-        code = _stop(J, v, lo, hi, field(J, v, lo, hi, lam, theta, r), r, it, tol, max_iter)
+        code = _stop(J, v, lo, hi, field(J, v, lo, hi, lam, theta, r), r, lam, it, tol,
+                     gap_tol, max_iter)
         if code >= 0:
             return it, code, alpha
         for i in range(n):
@@ -211,7 +224,7 @@ def euler(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
 
 
 @njit(cache=True)
-def rk4(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
+def rk4(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter):
     """Classical RK4 on d(lam)/d(tau) = J g(-J^T lam) - v with step alpha = h/eps."""
     n = J.shape[0]
     k1, k2, k3, k4 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
@@ -220,7 +233,8 @@ def rk4(J, v, lo, hi, lam, theta, tol, alpha, max_iter):
         alpha = default_step(J, True)
     it = 0
     while True:
-        code = _stop(J, v, lo, hi, field(J, v, lo, hi, lam, theta, k1), k1, it, tol, max_iter)
+        code = _stop(J, v, lo, hi, field(J, v, lo, hi, lam, theta, k1), k1, lam, it, tol,
+                     gap_tol, max_iter)
         if code >= 0:
             return it, code, alpha
         for i in range(n):

@@ -16,9 +16,23 @@ equation is d(lambda)/d(tau) = F(lambda). Registered integrators:
 - ``dualnet-ode``: the continuous-time network (the paper's analog circuit) by
   ``scipy.integrate.solve_ivp`` with a stiff method, stopped by an event.
 
-A module stops when |J_i theta_dot_i - v_d|_inf <= tol, when a Farkas certificate proves its
-v_d unreachable inside the bounds (status "infeasible": lambda would grow without bound), or
-when its budget of network time runs out (status "max_iter").
+Stopping rule. With y = lambda and z_box = mu from eq. (9) the dual residual of the team,
+x + A^T y + z_box, is exactly 0, and the duality gap (qpsolvers' definition,
+|x^T x + b^T y + lb^T min(z, 0) + ub^T max(z, 0)|) reduces, since mu_j != 0 only where
+theta_dot_j sits at the bound that the sign of mu_j names, to
+
+    |sum_i (theta_dot_i^T (theta_dot_i + mu_i) + v_d^T lambda_i)|
+        = |sum_i lambda_i^T (v_d - J_i theta_dot_i)|       (theta_dot_i + mu_i = -J_i^T lambda_i).
+
+So a module i stops as converged only when both
+
+    |r_i|_inf <= tol   and   |lambda_i^T r_i| <= tol / k,     r_i = J_i theta_dot_i - v_d,
+
+r_i being the right side of eq. (14a): then the primal residual, the dual residual and the
+duality gap of the team are all <= tol, the preset's test (k, the team size, is a design
+constant every module knows, so the rule stays decentralised). A module also stops when a
+Farkas certificate proves its v_d unreachable inside the bounds (status "infeasible": lambda
+would grow without bound), or when its budget of network time runs out (status "max_iter").
 """
 
 from __future__ import annotations
@@ -83,7 +97,7 @@ def _box_multipliers(J: np.ndarray, lo: np.ndarray, hi: np.ndarray,
 
 
 def euler_numpy(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: np.ndarray,
-                theta: np.ndarray, tol: float, alpha: float,
+                theta: np.ndarray, tol: float, gap_tol: float, alpha: float,
                 max_iter: int) -> tuple[int, int, float]:
     """Readable twin of `kernels.euler` (same signature and stopping rule, in place on lam)."""
     if alpha <= 0.0:
@@ -91,7 +105,7 @@ def euler_numpy(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, la
     it = 0
     while True:
         theta[:], r = module_field(J, v, lo, hi, lam)
-        if np.max(np.abs(r)) <= tol:
+        if np.max(np.abs(r)) <= tol and abs(float(np.sum(lam * r))) <= gap_tol:
             return it, kernels.OPTIMAL, alpha
         if it % kernels.CERT_EVERY == kernels.CERT_EVERY - 1 and \
                 _certifies_infeasible(J, v, lo, hi, r):
@@ -115,19 +129,22 @@ class ModuleRun:
 
 def solve_arrays(J: np.ndarray, v_d: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                  lam0: np.ndarray | None = None, tol: float = 1e-9, step: float | None = None,
-                 max_iter: int = DEFAULT_MAX_ITER, integrator: str = "euler") -> ModuleRun:
+                 max_iter: int = DEFAULT_MAX_ITER, integrator: str = "euler",
+                 arms: int = 1) -> ModuleRun:
     """Run one module of the compiled network from lam0 (zeros: cold) without a Result.
 
-    For the tightest loops call `kernels.euler(J, v, lo, hi, lam, theta, tol, alpha,
-    max_iter)` directly: in place on C-contiguous float64 arrays, it returns (iterations,
-    status code, alpha).
+    `arms` is the team size k: the module stops when |r|_inf <= tol and |lambda^T r| <=
+    tol / k (see the module docstring). For the tightest loops call `kernels.euler(J, v, lo,
+    hi, lam, theta, tol, gap_tol, alpha, max_iter)` directly: in place on C-contiguous float64
+    arrays, it returns (iterations, status code, alpha).
     """
     kernel = {"euler": kernels.euler, "rk4": kernels.rk4, "numpy": euler_numpy}[integrator]
     J = np.ascontiguousarray(J, dtype=float)
     lam = np.zeros(J.shape[0]) if lam0 is None else np.array(lam0, dtype=float)
     theta = np.empty(J.shape[1])
     its, code, alpha = kernel(J, np.ascontiguousarray(v_d, dtype=float), lower, upper, lam,
-                              theta, float(tol), 0.0 if step is None else float(step),
+                              theta, float(tol), float(tol) / arms,
+                              0.0 if step is None else float(step),
                               int(max_iter))
     return ModuleRun(theta, lam, _STATUS[code], its, its * alpha)
 
@@ -149,7 +166,8 @@ class DualNet(Solver):
     (alpha = h/eps; default from |J_i|_2, see `default_step`), max_iter (per module),
     budget_time_eps (network-time budget per module, in units of eps; the tighter of it and
     max_iter applies),
-    tol (overrides the preset's eps_abs on |J_i theta_dot_i - v_d|_inf).
+    tol (overrides the preset's eps_abs: each module stops when |J_i theta_dot_i - v_d|_inf
+    <= tol and |lambda_i^T (J_i theta_dot_i - v_d)| <= tol / k, see the module docstring).
     """
 
     name: ClassVar[str] = "dualnet"
@@ -183,7 +201,7 @@ class DualNet(Solver):
         return kernels.rk4 if self.integrator == "rk4" else kernels.euler
 
     def _run_module(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                    lam: np.ndarray) -> ModuleRun:
+                    lam: np.ndarray, gap_tol: float) -> ModuleRun:
         """Integrate one module in place on lam; the budget caps the number of steps."""
         J = np.ascontiguousarray(J)
         alpha, max_iter = self.step or 0.0, self.max_iter  # alpha 0: the kernel's default
@@ -191,7 +209,8 @@ class DualNet(Solver):
             alpha = alpha or default_step(J, self.integrator)
             max_iter = min(max_iter, max(1, int(self.budget_time_eps / alpha)))
         theta = np.empty(J.shape[1])
-        its, code, alpha = self._kernel()(J, v, lo, hi, lam, theta, self.tol, alpha, max_iter)
+        its, code, alpha = self._kernel()(J, v, lo, hi, lam, theta, self.tol, gap_tol, alpha,
+                                          max_iter)
         return ModuleRun(theta, lam, _STATUS[code], its, its * alpha)
 
     # --- a team ----------------------------------------------------------------------------
@@ -212,7 +231,7 @@ class DualNet(Solver):
         for J, lo, hi, lam in zip(qp.jacobians, qp.lower, qp.upper,
                                   self._initial_states(qp, warm), strict=True):
             t = time.perf_counter()
-            runs.append(self._run_module(J, qp.v_d, lo, hi, lam))
+            runs.append(self._run_module(J, qp.v_d, lo, hi, lam, self.tol / qp.k))
             times.append(time.perf_counter() - t)
         return self._result(qp, runs, times, time.perf_counter() - t0)
 
@@ -260,8 +279,10 @@ class DualNetODE(DualNet):
     """The continuous-time network: solve_ivp with a stiff method, stopped by an event.
 
     Extra options: method ("LSODA" default, "BDF" or "Radau"), rtol (1e-10), and
-    budget_time_eps (default 1e5 units of eps). Events stop at |F|_inf = tol/2 (converged) and
-    where the Farkas certificate holds (infeasible). iterations = right-hand-side evaluations.
+    budget_time_eps (default 1e5 units of eps). Events stop at |F|_inf = tol/2 with
+    |lambda^T F| <= tol/(2k) (converged: half the Euler rule's margins, since the event fires on
+    an interpolant) and where the Farkas certificate holds (infeasible).
+    iterations = right-hand-side evaluations.
     """
 
     name: ClassVar[str] = "dualnet-ode"
@@ -281,7 +302,7 @@ class DualNetODE(DualNet):
             self.budget_time_eps = 1e5
 
     def _run_module(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                    lam: np.ndarray) -> ModuleRun:
+                    lam: np.ndarray, gap_tol: float) -> ModuleRun:
         def rhs(_tau: float, y: np.ndarray) -> np.ndarray:
             return module_field(J, v, lo, hi, y)[1]
 
@@ -290,7 +311,9 @@ class DualNetODE(DualNet):
             return -(J[:, free] @ J[:, free].T)
 
         def converged(_tau: float, y: np.ndarray) -> float:
-            return float(np.max(np.abs(rhs(0.0, y)))) - 0.5 * self.tol
+            F = rhs(0.0, y)  # both margins must be met: <= 0 once the larger one is
+            return max(float(np.max(np.abs(F))) - 0.5 * self.tol,
+                       (abs(float(y @ F)) - 0.5 * gap_tol) * self.tol / gap_tol)
 
         def infeasible(_tau: float, y: np.ndarray) -> float:
             return 1.0 if _certifies_infeasible(J, v, lo, hi, rhs(0.0, y)) else -1.0
@@ -298,9 +321,9 @@ class DualNetODE(DualNet):
         converged.terminal = infeasible.terminal = True
         atol = 1e-3 * self.tol / max(float(np.linalg.norm(J, 2)) ** 2, 1e-12)
         if converged(0.0, lam) <= 0:  # events need a crossing: check the start by hand
-            return self._finish(J, v, lo, hi, lam, "optimal", 0, 0.0)
+            return self._finish(J, v, lo, hi, lam, "optimal", 0, 0.0, gap_tol)
         if infeasible(0.0, lam) > 0:
-            return self._finish(J, v, lo, hi, lam, "infeasible", 0, 0.0)
+            return self._finish(J, v, lo, hi, lam, "infeasible", 0, 0.0, gap_tol)
         kw = {"jac": jac} if self.method != "LSODA" else {}
         sol = solve_ivp(rhs, (0.0, self.budget_time_eps), lam, method=self.method,
                         events=(converged, infeasible), rtol=self.rtol, atol=atol, **kw)
@@ -311,12 +334,13 @@ class DualNetODE(DualNet):
         else:
             status, tau, end = "max_iter", float(sol.t[-1]), sol.y[:, -1]
         lam[:] = end
-        return self._finish(J, v, lo, hi, lam, status, int(sol.nfev), tau)
+        return self._finish(J, v, lo, hi, lam, status, int(sol.nfev), tau, gap_tol)
 
     def _finish(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                lam: np.ndarray, status: str, nfev: int, tau: float) -> ModuleRun:
+                lam: np.ndarray, status: str, nfev: int, tau: float,
+                gap_tol: float) -> ModuleRun:
         theta, r = module_field(J, v, lo, hi, lam)
-        if status == "optimal" and np.max(np.abs(r)) > self.tol:
+        if status == "optimal" and (np.max(np.abs(r)) > self.tol or abs(lam @ r) > gap_tol):
             status = "max_iter"  # the event fired on an interpolant that the state misses
         return ModuleRun(theta, lam, status, nfev, tau)
 

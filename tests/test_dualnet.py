@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import solvers
+from bench import metrics
 from bench.problem import CoopQP
 from solvers import _dualnet_kernels as kernels
 from solvers.base import Result
@@ -106,8 +108,8 @@ def test_numpy_and_compiled_euler_agree_to_1e12():
                 a_lam, b_lam = np.zeros(qp.n), np.zeros(qp.n)
                 a_th, b_th = np.empty(J.shape[1]), np.empty(J.shape[1])
                 alpha = default_step(J)
-                a = kernels.euler(J, qp.v_d, lo, hi, a_lam, a_th, -1.0, alpha, max_iter)
-                b = euler_numpy(J, qp.v_d, lo, hi, b_lam, b_th, -1.0, alpha, max_iter)
+                a = kernels.euler(J, qp.v_d, lo, hi, a_lam, a_th, -1.0, -1.0, alpha, max_iter)
+                b = euler_numpy(J, qp.v_d, lo, hi, b_lam, b_th, -1.0, -1.0, alpha, max_iter)
                 assert a == b
                 np.testing.assert_allclose(a_lam, b_lam, rtol=0, atol=1e-12)
                 np.testing.assert_allclose(a_th, b_th, rtol=0, atol=1e-12)
@@ -256,3 +258,19 @@ def test_registered_names():
     for name in ("dualnet", "dualnet-numpy", "dualnet-rk4", "dualnet-ode"):
         assert name in names
     assert isinstance(solvers.make("dualnet-rk4", "low"), DualNetRK4)
+
+
+@pytest.mark.parametrize("name", ["dualnet", "dualnet-numpy", "dualnet-rk4", "dualnet-ode"])
+def test_found_means_the_duality_gap_is_within_the_preset(name):
+    # |lambda| ~ 16 (sigma_min(J) = 0.05) and k = 3: |r|_inf <= tol alone leaves a gap
+    # |sum_i lambda_i^T r_i| of ~5e-5 > 1e-6; the rule |lambda_i^T r_i| <= tol / k bounds it
+    J = np.array([[1.0, 0.0, 0.3], [0.0, 0.05, 0.0]])
+    lo, hi = -np.ones(3), np.ones(3)
+    qp = CoopQP((J, J.copy(), J.copy()), np.array([0.5, 0.04]), (lo,) * 3, (hi,) * 3)
+    res = solvers.make(name, "mid").solve(qp)
+    assert res.found
+    m = metrics.evaluate(qp, res, None, "mid")
+    assert max(m.primal_residual, m.dual_residual, m.duality_gap) <= 1e-6
+    gap = abs(sum(lam @ (Ji @ x - qp.v_d) for lam, Ji, x in
+                  zip(np.split(res.y, 3), qp.jacobians, qp.split(res.x), strict=True)))
+    assert m.duality_gap == pytest.approx(gap, rel=1e-6)  # the identity of the docstring

@@ -73,16 +73,7 @@ def _check(name: str, qp: CoopQP, reference: Result) -> str:
     return ""
 
 
-#: Known violations, deterministic under derandomize (remove the mark when fixed): the network
-#: stops on |J_i theta_dot_i - v_d|_inf <= tol alone, so found=True can come with a duality gap
-#: of |lambda|_1 tol > tol (2.2e-6 at mid on a k = 1, n = 2, m = 2 example); the runner
-#: records those rows as found_disagrees, unsuccessful.
-KNOWN = {n: "network stops on the primal residual only; duality gap can exceed the preset"
-         for n in NAMES if n.startswith("dualnet")}
-
-
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(
-    strict=True, reason=KNOWN[n])) if n in KNOWN else n for n in NAMES])
+@pytest.mark.parametrize("name", NAMES)
 @settings(max_examples=20, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(qp=coop_qps())
