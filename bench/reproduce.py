@@ -190,7 +190,8 @@ def table_markdown(rows: pd.DataFrame) -> str:
             "| formation (m) | bound viol. | compute/step median, p99 (us) | paper's claim met |")
     lines = [head, "|" + "---|" * 10]
     for _, r in rows.iterrows():
-        horizon = f"{r.horizon_s:.1f}" + ("" if r.horizon_s >= r.full_s - 1e-6
+        step = 1e-3 * r.period_ms if np.isfinite(r.period_ms) else 0.0
+        horizon = f"{r.horizon_s:.1f}" + ("" if r.horizon_s >= r.full_s - step - 1e-9
                                           else f" of {r.full_s:.1f}")
         ctrl = r.controller + (f" + feedback K={r.feedback_gain:g}/s" if r.feedback_gain else "")
         cost = (f"{r.rhs_evaluations:.0f} RHS evals, {r.wall_s:.2f} s"

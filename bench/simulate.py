@@ -183,8 +183,8 @@ def _finish(scenario, controller: str, period_s, t, thetas, theta_dots, lams, ee
 
 class _NetworkODE:
     """Right-hand side of eq. 14 coupled with the arms, and its Jacobian for the implicit
-    integrator. The Jacobian is exact in lambda and neglects dJ/dtheta (it only steers Newton's
-    iteration; the accuracy is set by the tolerances)."""
+    integrator. The Jacobian is exact in lambda and in the feedback term, and neglects dJ/dtheta
+    (it only steers Newton's iteration; the accuracy is set by the tolerances)."""
 
     def __init__(self, scenario, eps: float, gain: float) -> None:
         self.sc, self.eps, self.gain = scenario, eps, gain
@@ -235,13 +235,16 @@ class _NetworkODE:
         thetas, lams = self.split(z)
         lo, hi = self.bounds(thetas)
         out = np.zeros((self.size, self.size))
-        for i, (arm, q, lam) in enumerate(zip(self.arms, thetas, lams, strict=True)):
-            J = arm.jacobian(q)
+        jacs = [arm.jacobian(q) for arm, q in zip(self.arms, thetas, strict=True)]
+        for i, (J, lam) in enumerate(zip(jacs, lams, strict=True)):
             d = -J.T @ lam
             free = ((d >= lo[i]) & (d <= hi[i])).astype(float)  # D^+ g, eq. 17
             DJt = free[:, None] * J.T
             out[self.th[i], self.la[i]] = -DJt
             out[self.la[i], self.la[i]] = -(J @ DJt) / self.eps
+            if self.gain:  # v = v_d + K (r_d - mean_j fk_j): d(lambda_dot_i)/d(theta_j)
+                for j, Jj in enumerate(jacs):
+                    out[self.la[i], self.th[j]] = self.gain * Jj / (self.k * self.eps)
         return out
 
 
