@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -138,6 +139,74 @@ def backend_tolerance(backend: str, tol: Tolerance) -> dict[str, Any]:
         "scs": {"eps_abs": a, "eps_rel": r},
     }
     return dict(table.get(backend, {}))
+
+
+def check_options(owner: str, options: Iterable[str], accepted: Iterable[str] | None) -> None:
+    """Reject option names `owner` does not know, in one sentence that lists the accepted ones.
+
+    `accepted` None means the backend's names cannot be listed here: options pass through and
+    the backend itself judges them (a bad one then comes back as an "error" Result).
+    """
+    if accepted is None:
+        return
+    allowed = sorted(set(accepted))
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown {owner} option(s) {', '.join(unknown)}; accepted: "
+                         f"{', '.join(allowed) or 'none'}.")
+
+
+def _attributes(obj: Any) -> tuple[str, ...]:
+    """Public non-callable attribute names of a settings object."""
+    return tuple(a for a in dir(obj) if not a.startswith("_") and not callable(getattr(obj, a)))
+
+
+@functools.cache
+def backend_settings(backend: str) -> tuple[str, ...] | None:
+    """The option names a backend's own API takes (qpsolvers names), by introspection.
+
+    "proxqp:solve" lists the keywords of `proxqp.dense.solve` (what qpsolvers calls), which
+    differ from the Settings fields that a ProxQP object takes. None where the names cannot be
+    listed (scs: its C extension checks them at solve time).
+    """
+    import inspect
+    import re
+
+    if backend == "osqp":
+        import osqp  # setup(**settings): OSQPSettings' fields plus the names it translates
+
+        return _attributes(osqp.OSQP().ext.OSQPSettings()) + (
+            "solver_type", "cg_preconditioner", "polish", "warm_start")
+    if backend == "proxqp":
+        from proxsuite import proxqp
+
+        return _attributes(proxqp.Settings())
+    if backend == "proxqp:solve":
+        from proxsuite import proxqp  # pybind11: the signature is only in the docstring
+
+        keywords = re.findall(r"(\w+):", proxqp.dense.solve.__doc__.splitlines()[0])
+        return tuple(keywords[keywords.index("eps_abs"):])  # after the data H g A b C l u x y z
+    if backend == "clarabel":
+        import clarabel
+
+        return _attributes(clarabel.DefaultSettings())
+    if backend == "piqp":
+        import piqp
+
+        return _attributes(piqp.DenseSolver().settings)
+    if backend == "highs":
+        import highspy  # HighsOptions, not Highs(): constructing a Highs prints a banner
+
+        return _attributes(highspy.HighsOptions())
+    if backend == "daqp":
+        import daqp
+
+        return tuple(inspect.signature(daqp.solve).parameters)[6:]  # after H f A bu bl sense
+    if backend == "quadprog":
+        import quadprog
+
+        return tuple(inspect.signature(quadprog.solve_qp).parameters)[5:]  # after G a C b meq
+    return None
 
 
 def warm_parts(warm: Result | None, qp: CoopQP) -> tuple[np.ndarray | None, ...]:

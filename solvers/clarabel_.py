@@ -17,7 +17,16 @@ import scipy.sparse as sp
 
 from bench.problem import CoopQP
 from solvers import register
-from solvers.base import Result, Solver, Timer, backend_tolerance, constraint_matrix, guarded
+from solvers.base import (
+    Result,
+    Solver,
+    Timer,
+    backend_settings,
+    backend_tolerance,
+    check_options,
+    constraint_matrix,
+    guarded,
+)
 
 _S = clarabel.SolverStatus
 _STATUS = {
@@ -38,13 +47,12 @@ class ClarabelSolver(Solver):
     name = "clarabel"
 
     def __init__(self, preset="mid", **options: Any) -> None:
+        check_options(self.name, options, backend_settings("clarabel"))
         super().__init__(preset, **options)
         self.settings = clarabel.DefaultSettings()
         values = {"verbose": False, "presolve_enable": False, "input_sparse_dropzeros": False,
                   **backend_tolerance("clarabel", self.tolerance), **self.options}
         for key, value in values.items():
-            if not hasattr(self.settings, key):
-                raise ValueError(f"clarabel has no setting {key!r}; see clarabel.DefaultSettings.")
             setattr(self.settings, key, value)
         self._cache: dict[tuple, Any] = {}
 

@@ -5,6 +5,10 @@ Parameters, so a new problem of the same shape only sets parameter values. Compi
 problem (canonicalisation) is a real cost for CVXPY's users: it is the build_time of the first
 solve of a shape. The backend is a setting (`backend`, default CLARABEL). Duals are read from
 the constraints and brought to eq. (6a): x + J^T lambda + mu = 0.
+
+Other options go to `Problem.solve` as the backend's settings: for CLARABEL, OSQP and PROXQP
+they are checked at construction against what CVXPY's interface to that backend takes; for
+any other backend they pass through unchecked and a bad one comes back as an "error" Result.
 """
 
 from __future__ import annotations
@@ -16,7 +20,16 @@ import numpy as np
 
 from bench.problem import CoopQP
 from solvers import register
-from solvers.base import Result, Solver, Timer, backend_tolerance, guarded, warm_parts
+from solvers.base import (
+    Result,
+    Solver,
+    Timer,
+    backend_settings,
+    backend_tolerance,
+    check_options,
+    guarded,
+    warm_parts,
+)
 
 _STATUS = {
     cp.OPTIMAL: "optimal",
@@ -27,8 +40,17 @@ _STATUS = {
     cp.UNBOUNDED: "infeasible",
     cp.UNBOUNDED_INACCURATE: "infeasible",
 }
-#: CVXPY's ProxQP interface passes on only these settings.
+#: CVXPY's ProxQP interface passes on only these settings of the preset.
 _PROXQP_KEYS = ("eps_abs", "eps_rel")
+#: Every setting CVXPY's ProxQP interface reads (cvxpy/reductions/solvers/qp_solvers/proxqp_qpif).
+_PROXQP_ACCEPTED = (*_PROXQP_KEYS, "backend", "max_iter", "rho", "mu_eq", "mu_in")
+
+
+def _accepted(backend: str) -> tuple[str, ...] | None:
+    """Option names CVXPY passes on to `backend` (None: not listed, passed through)."""
+    names = {"PROXQP": _PROXQP_ACCEPTED, "OSQP": backend_settings("osqp"),
+             "CLARABEL": (backend_settings("clarabel") or ()) + ("use_quad_obj",)}.get(backend)
+    return None if names is None else ("verbose", *names)  # verbose: Problem.solve's own
 
 
 class _Compiled:
@@ -73,6 +95,7 @@ class CVXPYSolver(Solver):
         if self.backend not in cp.installed_solvers():
             raise ValueError(f"CVXPY backend {backend!r} is not installed; installed: "
                              f"{', '.join(cp.installed_solvers())}.")
+        check_options(f"cvxpy {self.backend}", options, _accepted(self.backend))
         tol = backend_tolerance(self.backend.lower(), self.tolerance)
         if self.backend == "PROXQP":
             tol = {k: v for k, v in tol.items() if k in _PROXQP_KEYS}

@@ -48,7 +48,7 @@ from scipy.integrate import solve_ivp
 from bench.problem import CoopQP
 from solvers import _dualnet_kernels as kernels
 from solvers import register
-from solvers.base import Result, Solver, Tolerance
+from solvers.base import Result, Solver, Tolerance, check_options
 
 __all__ = ["DualNet", "DualNetNumpy", "DualNetODE", "DualNetRK4", "ModuleRun", "default_step",
            "g", "module_field", "solve_arrays"]
@@ -176,10 +176,7 @@ class DualNet(Solver):
 
     def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:
         super().__init__(preset, **options)
-        unknown = sorted(set(options) - set(self._OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown {self.name} option(s) {', '.join(unknown)}; "
-                             f"accepted: {', '.join(self._OPTIONS)}.")
+        check_options(self.name, options, self._OPTIONS)
         opts = dict(options)
         self.eps = _positive(opts, "eps", 1e-3)
         self.step = _positive(opts, "step", None)

@@ -31,13 +31,14 @@ norm, so a rank-deficient J_F is fine); its answer is certified like Newton's, K
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import linprog
 
 from bench.problem import CoopQP
 from solvers import register
-from solvers.base import Result, Solver, Timer
+from solvers.base import Result, Solver, Timer, Tolerance, check_options
 
 #: Certified scaled KKT residual: |J x - v_d|_inf / (1 + |v_d|_inf + |J|_inf |x|_inf).
 KKT_TOL = 1e-10
@@ -266,6 +267,10 @@ class ExactSolver(Solver):
     (it always certifies KKT to KKT_TOL). Options: max_iter (Newton, per module)."""
 
     name = "exact"
+
+    def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:
+        check_options(self.name, options, ("max_iter",))
+        super().__init__(preset, **options)
 
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
         warm_y = None

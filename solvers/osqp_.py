@@ -20,7 +20,9 @@ from solvers.base import (
     Result,
     Solver,
     Timer,
+    backend_settings,
     backend_tolerance,
+    check_options,
     constraint_matrix,
     guarded,
     warm_parts,
@@ -44,6 +46,7 @@ class OSQPSolver(Solver):
     name = "osqp"
 
     def __init__(self, preset="mid", **options: Any) -> None:
+        check_options(self.name, options, backend_settings("osqp"))
         super().__init__(preset, **options)
         # polishing refines the ADMM iterate on the detected active set: high accuracy at
         # little cost on these small QPs; max_iter raised so `high` is reachable at all.

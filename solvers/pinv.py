@@ -9,17 +9,23 @@ clipped the answer is the optimum of QP (5), with lambda_i = -(J_i J_i^T)^{-1} v
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from bench.problem import CoopQP
 from solvers import register
-from solvers.base import Result, Solver, Timer, guarded
+from solvers.base import Result, Solver, Timer, Tolerance, check_options, guarded
 
 
 class PinvSolver(Solver):
     """theta_dot_i = clip(J_i^+ v_d, eta_minus_i, eta_plus_i), per arm."""
 
     name = "pinv"
+
+    def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:
+        check_options(self.name, options, ())  # no options: the method has no parameters
+        super().__init__(preset, **options)
 
     def versions(self) -> dict[str, str]:
         return {"numpy": np.__version__}

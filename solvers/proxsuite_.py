@@ -25,7 +25,16 @@ from proxsuite import proxqp
 
 from bench.problem import CoopQP
 from solvers import register
-from solvers.base import Result, Solver, Timer, backend_tolerance, guarded, warm_parts
+from solvers.base import (
+    Result,
+    Solver,
+    Timer,
+    backend_settings,
+    backend_tolerance,
+    check_options,
+    guarded,
+    warm_parts,
+)
 
 _STATUS = {
     "PROXQP_SOLVED": "optimal",
@@ -90,6 +99,7 @@ class ProxSuiteSolver(Solver):
     name = "proxsuite"
 
     def __init__(self, preset="mid", **options: Any) -> None:
+        check_options(self.name, options, backend_settings("proxqp") + ("warm_mode",))
         super().__init__(preset, **options)
         opts = dict(self.options)
         warm_mode = opts.pop("warm_mode", "previous")

@@ -4,6 +4,16 @@ One `qpsolvers.solve_problem` call per QP on `CoopQP.stacked()` (sparse matrices
 backends that take only sparse ones), nothing reused between calls. qpsolvers' Solution
 already follows our dual convention (x + A^T y + z_box = 0, eq. 6a). build_time is the
 Problem's construction plus qpsolvers' own build_time; solve_time is qpsolvers' solve_time.
+
+Options are the backend's own settings, passed through qpsolvers; their names are checked at
+construction against the backend's (`solvers.base.backend_settings`: OSQP's settings fields,
+ProxQP's `dense.solve` keywords, Clarabel's and PIQP's settings, HiGHS' options, DAQP's and
+quadprog's keywords). SCS's names cannot be listed: they pass through and SCS rejects a bad
+one at solve time (an "error" Result).
+
+Known finding, left as the backend reports it: "qpsolvers:daqp" reports "optimal" (found True)
+on some infeasible QPs, e.g. v_d outside the range of a rank-2 J. The Result keeps that claim
+(it IS the finding); the benchmark re-checks every answer from x and records found_disagrees.
 """
 
 from __future__ import annotations
@@ -17,13 +27,27 @@ import qpsolvers
 
 from bench.problem import CoopQP
 from solvers import register
-from solvers.base import Result, Solver, Timer, backend_tolerance, guarded, warm_parts
+from solvers.base import (
+    Result,
+    Solver,
+    Timer,
+    backend_settings,
+    backend_tolerance,
+    check_options,
+    guarded,
+    warm_parts,
+)
 
 #: Words in a backend's status text (or qpsolvers' warnings) -> our status, first match wins.
 _KEYWORDS = (("infeasib", "infeasible"), ("inconsistent", "infeasible"),
              ("iter", "max_iter"), ("time", "time_limit"))
 #: Defaults beyond the tolerance, so that `high` is reachable at all (as for native "osqp").
 _DEFAULTS: dict[str, dict[str, Any]] = {"osqp": {"max_iter": 100_000}}
+#: Names qpsolvers itself takes for a backend, beyond the backend's own settings.
+_QPSOLVERS_KEYS: dict[str, tuple[str, ...]] = {"osqp": ("raise_error",), "piqp": ("backend",),
+                                              "proxqp": ("backend",)}
+#: Where the backend's settings are listed, if not under its own name.
+_SETTINGS_NAME = {"proxqp": "proxqp:solve"}
 #: Distribution that provides each qpsolvers backend, for versions().
 _DISTRIBUTIONS = {"highs": "highspy", "proxqp": "proxsuite"}
 
@@ -52,6 +76,9 @@ class QpsolversSolver(Solver):
         super().__init__(preset, **options)
         self.backend = backend
         self.name = f"qpsolvers:{backend}"
+        names = backend_settings(_SETTINGS_NAME.get(backend, backend))
+        check_options(self.name, options, None if names is None else
+                      ("verbose", *names, *_QPSOLVERS_KEYS.get(backend, ())))
         self.sparse = backend not in qpsolvers.dense_solvers
         self.settings = {**_DEFAULTS.get(backend, {}), **backend_tolerance(backend, self.tolerance),
                          **self.options}

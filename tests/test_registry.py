@@ -75,13 +75,42 @@ def test_options_by_hand_override_the_preset():
 
 
 @pytest.mark.parametrize("name, options, match", [
-    ("clarabel", {"tol_nonsense": 1.0}, "clarabel has no setting 'tol_nonsense'"),
+    ("clarabel", {"tol_nonsense": 1.0}, "unknown clarabel option.s. tol_nonsense; accepted: "),
     ("cvxpy", {"backend": "NOPE"}, "CVXPY backend 'NOPE' is not installed"),
     ("proxsuite", {"warm_mode": "sometimes"}, "warm_mode must be"),
 ])
 def test_bad_options_are_clear_errors(name, options, match):
     with pytest.raises(ValueError, match=match):
         solvers.make(name, "mid", **options)
+
+
+#: Backends whose option names cannot be listed: they pass through, the backend judges them.
+UNLISTED = {"qpsolvers:scs"}
+
+
+@pytest.mark.parametrize("name", [n for n in solvers.available() if n not in UNLISTED])
+def test_unknown_option_is_one_sentence_listing_the_accepted_ones(name):
+    with pytest.raises(ValueError) as info:
+        solvers.make(name, "mid", no_such_option=1)
+    msg = str(info.value)
+    assert msg.startswith(f"unknown {name.split(':')[0]}") and "no_such_option" in msg
+    assert "accepted: " in msg and msg.endswith(".") and "\n" not in msg
+
+
+@pytest.mark.parametrize("name", [n for n in solvers.available() if n.startswith("qpsolvers:")
+                                  or n in ("osqp", "proxsuite", "clarabel")])
+def test_the_presets_own_backend_names_are_accepted_by_hand(name):
+    backend = {"proxsuite": "proxqp"}.get(name, name.removeprefix("qpsolvers:"))
+    options = backend_tolerance(backend, solvers.get_preset("mid"))
+    result = solvers.make(name, "mid", **options).solve(_qp())
+    assert result.found, (name, result.extras)
+
+
+def test_unlisted_backend_options_pass_through_to_the_backend():
+    if "qpsolvers:scs" not in solvers.available():
+        pytest.skip("scs is not installed")
+    result = solvers.make("qpsolvers:scs", "mid", no_such_option=1).solve(_qp())
+    assert result.status == "error" and "no_such_option" in result.extras["reason"]
 
 
 def test_backend_exception_is_an_error_result(monkeypatch):
