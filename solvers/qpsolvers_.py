@@ -11,6 +11,10 @@ ProxQP's `dense.solve` keywords, Clarabel's and PIQP's settings, HiGHS' options,
 quadprog's keywords). SCS's names cannot be listed: they pass through and SCS rejects a bad
 one at solve time (an "error" Result).
 
+HiGHS prints a banner to stdout when the first `highspy.Highs` of a process is made, whatever
+its options (qpsolvers sets them after): "qpsolvers:highs" makes that first one at construction
+with fd 1 pointed at /dev/null, since library code never prints.
+
 Known finding, left as the backend reports it: "qpsolvers:daqp" reports "optimal" (found True)
 on some infeasible QPs, e.g. v_d outside the range of a rank-2 J. The Result keeps that claim
 (it IS the finding); the benchmark re-checks every answer from x and records found_disagrees.
@@ -18,6 +22,8 @@ on some infeasible QPs, e.g. v_d outside the range of a rank-2 J. The Result kee
 
 from __future__ import annotations
 
+import ctypes
+import os
 import warnings
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -52,6 +58,31 @@ _SETTINGS_NAME = {"proxqp": "proxqp:solve"}
 _DISTRIBUTIONS = {"highs": "highspy", "proxqp": "proxsuite"}
 
 
+def _silence_highs_banner() -> None:
+    """Make the process's first highspy.Highs (the one that prints the banner) with fd 1 muted."""
+    global _highs_quiet
+    if _highs_quiet:
+        return
+    import sys
+
+    import highspy
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            highspy.Highs()
+            ctypes.CDLL(None).fflush(None)  # C stdio may hold the banner in its buffer
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    _highs_quiet = True
+
+
+_highs_quiet = False
+
+
 def _status_text(solution: qpsolvers.Solution, caught: list[warnings.WarningMessage]) -> str:
     """The backend's own status, wherever qpsolvers put it, plus its warnings."""
     info = solution.extras.get("info")
@@ -80,6 +111,8 @@ class QpsolversSolver(Solver):
         check_options(self.name, options, None if names is None else
                       ("verbose", *names, *_QPSOLVERS_KEYS.get(backend, ())))
         self.sparse = backend not in qpsolvers.dense_solvers
+        if backend == "highs":
+            _silence_highs_banner()
         self.settings = {**_DEFAULTS.get(backend, {}), **backend_tolerance(backend, self.tolerance),
                          **self.options}
 

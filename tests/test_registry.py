@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import qpsolvers
@@ -111,6 +114,18 @@ def test_unlisted_backend_options_pass_through_to_the_backend():
         pytest.skip("scs is not installed")
     result = solvers.make("qpsolvers:scs", "mid", no_such_option=1).solve(_qp())
     assert result.status == "error" and "no_such_option" in result.extras["reason"]
+
+
+def test_highs_prints_nothing(capfd):
+    # a fresh process (HiGHS prints its banner once per process) writing to capfd's fd 1
+    if "qpsolvers:highs" not in solvers.available():
+        pytest.skip("highspy is not installed")
+    code = ("import numpy as np, solvers; from bench.problem import CoopQP; "
+            "J = np.eye(3); qp = CoopQP((J,), np.full(3, 0.1), (-np.ones(3),), (np.ones(3),)); "
+            "assert solvers.make('qpsolvers:highs', 'mid').solve(qp).found")
+    subprocess.run([sys.executable, "-c", code], check=True)
+    out, _ = capfd.readouterr()
+    assert out == ""
 
 
 def test_backend_exception_is_an_error_result(monkeypatch):
