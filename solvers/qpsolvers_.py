@@ -17,7 +17,7 @@ with fd 1 pointed at /dev/null, since library code never prints.
 
 Known finding, left as the backend reports it: "qpsolvers:daqp" reports "optimal" (found True)
 on some infeasible QPs, e.g. v_d just outside the range of a rank-2 J ("rank2-infeasible" in
-tests/test_robustness.py; DAQP 0.7, not on every such QP). The Result keeps that claim
+tests/test_robustness.py; DAQP 0.11, not on every such QP). The Result keeps that claim
 (it IS the finding); the benchmark re-checks every answer from x and records found_disagrees.
 """
 
