@@ -219,8 +219,11 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
         stride: keep every stride-th sample (to span a long task with few items while the arms
             still move at the fine period).
 
-    Items are named "<scenario>-k<k>-m<m>-<j:04d>" (m joined by "_" for mixed teams; a random
-    team's seed goes before the index, "random-k4-m6-seed0-0007").
+    Items are named "<scenario>-k<k>-m<m>[-seed<s>][-eta<eta>][-x<speed>][-jl]-<step:04d>"
+    (`_name_tag`; m joined by "_" for mixed teams): the scenario's settings that change the QPs
+    and the step number at period_s (t = step period_s, not the item's index), so a name
+    identifies one problem among all sets sampled at one period, whatever their count or stride:
+    "random-k4-m6-seed0-eta1-0007", "transport-k2-m6-eta0.07132-0480".
     """
     if not (_is_number(period_s) and np.isfinite(period_s) and period_s > 0):
         raise ValueError(f"period_s must be a positive finite time in s, got {period_s!r}.")
@@ -238,22 +241,22 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
     ms = [qi.size for qi in q]
     base, *rest = scenario.name.split("-")
     prefix = "-".join([base, f"k{len(q)}", f"m{_m_label(ms)}",
-                       *(tok for tok in rest if not tok.startswith("k"))])
+                       *(tok for tok in rest if not tok.startswith("k")), *_name_tag(scenario)])
     items, warm_y = [], None
     for step in range(int(count) * int(stride) - int(stride) + 1):
-        j, keep = divmod(step, int(stride))
+        keep = step % int(stride)
         t = step * period_s
         qp = scenario.qp(tuple(q), t)
         res = exact_solve(qp, warm_y)
         configs = tuple(qi.copy() for qi in q)
         if res.status == "optimal":
             if keep == 0:
-                items.append(ProblemItem(f"{prefix}-{j:04d}", qp, res.x, configs, t, res.y,
-                                         res.z_box))
+                items.append(ProblemItem(f"{prefix}-{step:04d}", qp, res.x, configs, t,
+                                         res.y, res.z_box))
             steps, warm_y = qp.split(res.x), res.y
         elif res.status == "infeasible":
             if keep == 0:
-                items.append(ProblemItem(f"{prefix}-{j:04d}", qp, None, configs, t))
+                items.append(ProblemItem(f"{prefix}-{step:04d}", qp, None, configs, t))
             steps, warm_y = _fallback_step(qp), None
         else:  # the reference failed to certify a feasible QP: no honest item to record
             raise RuntimeError(f"exact reference failed at {prefix} t = {t}: "
@@ -263,6 +266,22 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
             "period_s": float(period_s), "stride": int(stride), "ms": ms,
             **_jsonable(scenario_kw)}
     return ProblemSet(scenario.name, float(period_s), items, meta)
+
+
+def _name_tag(scenario) -> list[str]:
+    """Name tokens for what sets a scenario's QPs apart beyond its name, k and m: a uniform
+    eta (4 significant digits), a speed_scale other than 1, Remark 1's joint limits."""
+    tokens = []
+    eta = np.concatenate(getattr(scenario, "eta_plus", ()) or [np.zeros(0)])
+    eta_minus = np.concatenate(getattr(scenario, "eta_minus", ()) or [np.zeros(0)])
+    if eta.size and np.all(eta == eta[0]) and np.all(eta_minus == -eta[0]):
+        tokens.append(f"eta{eta[0]:.4g}")
+    speed = getattr(getattr(scenario, "trajectory", None), "speed_scale", 1.0)
+    if speed != 1.0:
+        tokens.append(f"x{speed:.4g}")
+    if getattr(scenario, "joint_limits", False):
+        tokens.append("jl")
+    return tokens
 
 
 def _is_number(value: Any) -> bool:
@@ -294,7 +313,9 @@ def build_agreement_set() -> ProblemSet:
 
     Rebuild with `dualnet-bench problems --save-agreement bench/data/agreement.npz`.
     """
-    parts = [benchmark_set(name, k, m, count=count) for name, k, m, count in AGREEMENT_PARTS]
+    # lap_count=count: eta from the parts' own few samples, as when the set was first built
+    parts = [benchmark_set(name, k, m, count=count, lap_count=count)
+             for name, k, m, count in AGREEMENT_PARTS]
     parts.append(problem_set("random", period_s=0.01, count=3, k=2, m=6, speed_scale=100.0))
     return concat_sets("agreement", parts)
 
@@ -313,6 +334,8 @@ def agreement_set() -> ProblemSet:
 #: bounds, while the task mostly stays feasible.
 BENCHMARK_QUANTILE = 0.6
 BENCHMARK_PERIOD_S = 0.05
+#: Samples of the lap whose speeds set eta: fixed, so a set's eta does not hang on its count.
+BENCHMARK_LAP_COUNT = 100
 
 
 def _lap_stride(scenario, count: int, period_s: float) -> int:
@@ -343,13 +366,13 @@ def benchmark_scenario(name: str, k: int | None = None, m=None, seed: int = 0,
 
 
 def benchmark_set(name: str, k: int | None = None, m=None, seed: int = 0, count: int = 100,
-                  quantile: float = BENCHMARK_QUANTILE,
-                  period_s: float = BENCHMARK_PERIOD_S) -> ProblemSet:
-    """A default benchmark set: `count` items spread over one lap of benchmark_scenario, the
-    arms moving at period_s in between."""
-    scenario = benchmark_scenario(name, k, m, seed, quantile, count, period_s)
+                  quantile: float = BENCHMARK_QUANTILE, period_s: float = BENCHMARK_PERIOD_S,
+                  lap_count: int = BENCHMARK_LAP_COUNT) -> ProblemSet:
+    """A default benchmark set: `count` items spread over one lap of benchmark_scenario (eta
+    from `lap_count` samples of the lap), the arms moving at period_s in between."""
+    scenario = benchmark_scenario(name, k, m, seed, quantile, lap_count, period_s)
     ps = problem_set(scenario, period_s=period_s, count=count, seed=seed,
                      stride=_lap_stride(scenario, count, period_s))
     ps.meta.update(eta=float(np.max(scenario.eta_plus[0])), quantile=quantile, k=k,
-                   m=list(m) if isinstance(m, tuple | list) else m)
+                   m=list(m) if isinstance(m, tuple | list) else m, lap_count=int(lap_count))
     return ps

@@ -39,7 +39,8 @@ SHAPES = (((7,), 3), ((6, 6), 3), ((6, 7, 8), 3), ((3, 5, 7, 9), 3), ((4, 4), 2)
 SCALES = (0.3, 0.8, 1.2, 2.0, 30.0)  # |v_d| / typical reach: inactive, active, infeasible
 #: (solver, problem name, preset) -> why the backend fails there (checked to still fail).
 KNOWN_FAILURES = {
-    ("qpsolvers:highs", "transport-k2-m6-0003", preset): "HiGHS 1.16: model status 'Solve error'"
+    ("qpsolvers:highs", "transport-k2-m6-eta0.06759-0477", preset):
+        "HiGHS 1.16: model status 'Solve error'"
     for preset in ("mid", "high")
 }
 

@@ -167,3 +167,18 @@ def test_cli_problems(capsys, tmp_path):
     assert len(ProblemSet.load(out)) == 3
     assert main(["problems", "--count", "2", "--eta", "1", "--save", str(out)]) == 2
     assert "--save writes one set" in capsys.readouterr().err
+
+
+def test_names_are_unique_and_carry_the_settings():
+    sets = [agreement_set(), problem_set("random", k=1, m=4, count=3, eta=0.5),
+            problem_set("random", k=1, m=4, count=3)]
+    for ps in sets:
+        names = [it.name for it in ps]
+        assert len(set(names)) == len(names), ps.scenario
+    assert sets[1][2].name == "random-k1-m4-seed0-eta0.5-0002"
+    assert sets[2][2].name == "random-k1-m4-seed0-eta1-0002"  # same j, other eta: other name
+    strided = problem_set("random", k=1, m=4, count=2, stride=5)
+    assert [it.name for it in strided] == ["random-k1-m4-seed0-eta1-0000",
+                                           "random-k1-m4-seed0-eta1-0005"]
+    np.testing.assert_array_equal(strided[1].qp.jacobians[0],  # same name, same QP
+                                  problem_set("random", k=1, m=4, count=6)[5].qp.jacobians[0])
