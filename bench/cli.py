@@ -84,8 +84,16 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--count", type=positive_int, help="problems per set")
     p.add_argument("--time-limit", type=positive_float, dest="time_limit_s",
                    help="seconds per solve; an overrun is recorded as time_limit")
-    p.add_argument("--period-s", type=positive_float, help="sample period of the sets, s")
+    p.add_argument("--period-s", type=positive_float, help="sample period of the sets, s "
+                   "(default 0.05 for the benchmark sets, 0.01 with --paper-bounds and for "
+                   "the singular task)")
     p.add_argument("--seed", type=int)
+    p.add_argument("--paper-bounds", action="store_true", default=None, help="the paper's "
+                   "eta = 1 rad/s, items from t = 0 (no bound active on the paper tasks) instead "
+                   "of the benchmark sets (eta tightened so bounds are active, items over a lap)")
+    p.add_argument("--no-cache", action="store_false", dest="cache", default=None,
+                   help="build every problem set afresh instead of reusing the cached copy "
+                   "($DUALNET_BENCH_CACHE, default ~/.cache/dualnet-bench)")
     p.add_argument("--out", default="results", help="output folder (default: results)")
     p.add_argument("--resume", action="store_true", help="skip the rows already in the CSV")
     p.add_argument("--isolate", action="store_true", help="solve in a worker process: a crash "
@@ -104,7 +112,8 @@ def _run_config(args: argparse.Namespace):
     flags = {"scenarios": args.scenario, "ks": args.k, "ms": args.m, "solvers": args.solvers,
              "presets": args.presets, "modes": args.modes, "repeats": args.repeats,
              "count": args.count, "time_limit_s": args.time_limit_s,
-             "period_s": args.period_s, "seed": args.seed}
+             "period_s": args.period_s, "seed": args.seed, "paper_bounds": args.paper_bounds,
+             "cache": args.cache}
     given = {key: (tuple(v) if isinstance(v, list) else v) for key, v in flags.items()
              if v is not None}
     return replace(cfg, **given)
@@ -288,13 +297,20 @@ def _add_problems(sub: argparse._SubParsersAction) -> None:
                        "trajectory. By default the benchmark's sets: the paper's speed with eta "
                        "tightened so bounds are active (bench.generator.benchmark_set); with "
                        "--eta or --speed-scale, the scenario as given, sampled from t = 0.")
-    p.add_argument("--scenario", choices=("transport", "tracking", "random"),
-                   help="default: both paper tasks and a random team")
+    p.add_argument("--scenario", choices=("transport", "tracking", "random", "singular"),
+                   help="default: both paper tasks and a random team; singular: the "
+                   "near-singular start of bench.scenarios.singular_team, as `run` uses it")
+    p.add_argument("--grid", action="store_true", help="the sets of `dualnet-bench run`'s "
+                   "default grid, exactly as it builds them (--count, --seed, --period and "
+                   "--paper-bounds as for run)")
+    p.add_argument("--paper-bounds", action="store_true",
+                   help="with --grid: the grid's sets at the paper's eta = 1 rad/s")
     p.add_argument("--k", type=positive_int, help="arms of the random team (default 4)")
     p.add_argument("--m", type=_joints, help="joints per arm of the random team, 6 or 4-6-7")
     p.add_argument("--period", type=positive_float, help="control period, s (default 0.05; "
                    "0.01 with --eta/--speed-scale)")
-    p.add_argument("--count", type=positive_int, default=100, help="problems per set")
+    p.add_argument("--count", type=positive_int, help="problems per set (default 100; 21 for "
+                   "singular; with --grid as `run`)")
     p.add_argument("--speed-scale", type=positive_float, help="task speed x this")
     p.add_argument("--eta", type=positive_float, help="joint-speed bound, rad/s")
     p.add_argument("--seed", type=int, default=0)
@@ -305,10 +321,22 @@ def _add_problems(sub: argparse._SubParsersAction) -> None:
 
 
 def _problem_sets(args: argparse.Namespace) -> list:
-    from bench import generator
+    from bench import generator, runner
 
+    if args.paper_bounds and not args.grid:
+        raise UserError("--paper-bounds applies to --grid; for one set give --eta 1 instead.")
+    if args.grid or args.scenario == "singular":
+        base = {"count": args.count, "seed": args.seed, "period_s": args.period,
+                "paper_bounds": args.paper_bounds}
+        if args.scenario == "singular" and args.count is None:
+            base["count"] = int(runner.SINGULAR_SPAN_S / (args.period or runner.PAPER_PERIOD_S)
+                                + 1e-9) + 1
+        cfg = runner.RunConfig(**{key: v for key, v in base.items() if v is not None})
+        specs = cfg.sets() if args.grid else [runner.SetSpec("singular")]
+        return [runner.build_set(spec, cfg) for spec in specs]
     names = [args.scenario] if args.scenario else ["transport", "tracking", "random"]
     plain = args.eta is not None or args.speed_scale is not None
+    args.count = args.count or 100
     out = []
     for name in names:
         k, m = (args.k, args.m) if name == "random" else (None, None)

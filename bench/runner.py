@@ -5,9 +5,15 @@ first problem (JIT compilation, caches), then every problem is solved `repeats` 
 garbage collection off and BLAS at one thread; the row keeps the median wall time (`runtime`),
 the median of the solver's own build_time and solve_time, and the p95 of solve_time.
 
-Modes: `cold` solves each QP alone with a fresh solver and warm=None; `warm` walks the problem
-set in trajectory order with one solver, each solve warm-started from the previous Result (the
-real-time use of the paper's Section 5).
+Modes: `cold` solves each QP alone with a fresh solver per repeat (constructed outside the
+timed section) and warm=None, so the backend's set-up of the QP is inside `runtime` and in
+`build_time`; `warm` walks the problem set in trajectory order with one solver, each solve
+warm-started from the previous Result (the real-time use of the paper's Section 5; in a
+benchmark set the previous item lies `stride` periods back).
+
+Problem sets (`build_set`): bench.generator.benchmark_set by default (eta tightened so bounds
+are active), the plain problem_set from t = 0 with `paper_bounds`, the certified near-singular
+start of the singular task for HARD_TASKS; cached on disk (`cache_dir`).
 
 Rows are appended as they finish, one whole line per write, flushed and fsynced, so a run that
 is interrupted loses no finished row, and `resume=True` skips the rows already there. Faults
@@ -99,14 +105,23 @@ class RunConfig:
     #: a solver whose warm-up takes longer than this is timed once per problem: its spread is
     #: small against its time, and repeating it would crowd the grid out of its 3 minutes
     long_solve_s: float = 0.01
-    period_s: float = 0.01
+    #: sample period of the sets, s; None: each set's own (BENCHMARK_PERIOD_S = 0.05 for the
+    #: benchmark sets, PAPER_PERIOD_S = 0.01 with paper_bounds and for the singular task)
+    period_s: float | None = None
     seed: int = 0
+    #: True: the paper's eta = 1 rad/s, items at t = 0, period_s, ... (no bound active on the
+    #: paper tasks); False: bench.generator.benchmark_set (eta tightened, items over one lap)
+    paper_bounds: bool = False
+    #: keep built sets under cache_dir() (keyed by their parameters and the generator's code)
+    cache: bool = True
     solver_options: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name, value in (("count", self.count), ("repeats", self.repeats)):
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+        if self.period_s is not None and not (self.period_s > 0 and math.isfinite(self.period_s)):
+            raise ValueError(f"period_s must be a positive finite time in s, got {self.period_s}.")
         if not (self.time_limit_s > 0 and math.isfinite(self.time_limit_s)):
             raise ValueError(f"time_limit_s must be positive and finite, got {self.time_limit_s}.")
         from bench.scenarios import SCENARIO_NAMES
@@ -178,13 +193,97 @@ def load_config(path: str | os.PathLike, base: RunConfig | None = None) -> RunCo
 
 
 # --- problem sets --------------------------------------------------------------------------
-def build_set(spec: SetSpec, cfg: RunConfig):
-    """The generator's problem set for one grid point (bench.generator.problem_set)."""
-    from bench.generator import problem_set
+PAPER_PERIOD_S = 0.01
+#: The part of the singular task the exact reference certifies (it fails from t = 0.22 s on,
+#: tests/test_robustness.py); sigma_3(J_i) stays between 4e-3 and 1.1e-2 there.
+SINGULAR_SPAN_S = 0.2
+
+
+def set_params(spec: SetSpec, cfg: RunConfig) -> dict[str, Any]:
+    """Everything that decides the problems of one grid point (the cache key)."""
+    from bench.generator import BENCHMARK_LAP_COUNT, BENCHMARK_PERIOD_S, BENCHMARK_QUANTILE
+
+    plain = cfg.paper_bounds or spec.scenario in HARD_TASKS
+    period = cfg.period_s or (PAPER_PERIOD_S if plain else BENCHMARK_PERIOD_S)
+    params: dict[str, Any] = {"scenario": spec.scenario, "k": spec.k,
+                              "m": list(spec.m) if isinstance(spec.m, tuple) else spec.m,
+                              "seed": cfg.seed, "count": cfg.count, "period_s": period,
+                              "kind": "plain" if plain else "benchmark"}
+    if not plain:
+        params.update(quantile=BENCHMARK_QUANTILE, lap_count=BENCHMARK_LAP_COUNT)
+    return params
+
+
+def _generate(params: dict[str, Any]):
+    from bench import generator
     from bench.scenarios import make_scenario
 
-    scenario = make_scenario(spec.scenario, k=spec.k, m=spec.m, seed=cfg.seed)
-    return problem_set(scenario, period_s=cfg.period_s, count=cfg.count, seed=cfg.seed)
+    p = params
+    m = tuple(p["m"]) if isinstance(p["m"], list) else p["m"]
+    if p["kind"] == "benchmark":
+        return generator.benchmark_set(p["scenario"], p["k"], m, seed=p["seed"],
+                                       count=p["count"], quantile=p["quantile"],
+                                       period_s=p["period_s"], lap_count=p["lap_count"])
+    stride = 1
+    if p["scenario"] == "singular":  # spread the items over the certified near-singular part
+        if (p["count"] - 1) * p["period_s"] > SINGULAR_SPAN_S + 1e-12:
+            raise ValueError(f"the singular set spans at most {SINGULAR_SPAN_S} s (the exact "
+                             f"reference fails later): count x period_s = {p['count']} x "
+                             f"{p['period_s']} s is too long; lower --count or --period-s.")
+        stride = max(1, int(SINGULAR_SPAN_S / p["period_s"] + 1e-9) // max(1, p["count"] - 1))
+    scenario = make_scenario(p["scenario"], k=p["k"], m=m, seed=p["seed"])
+    return generator.problem_set(scenario, period_s=p["period_s"], count=p["count"],
+                                 seed=p["seed"], stride=stride)
+
+
+def cache_dir() -> Path:
+    """$DUALNET_BENCH_CACHE, else $XDG_CACHE_HOME/dualnet-bench (~/.cache/dualnet-bench)."""
+    if os.environ.get("DUALNET_BENCH_CACHE"):
+        return Path(os.environ["DUALNET_BENCH_CACHE"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "dualnet-bench"
+
+
+#: Modules whose code decides a set's problems: their source is part of the cache key.
+_SET_SOURCES = ("bench.generator", "bench.scenarios", "bench.robots", "bench.trajectories",
+                "bench.problem", "solvers.exact")
+
+
+def cache_key(params: dict[str, Any]) -> str:
+    """SHA-256 of the parameters and of the source of every module that builds the set, so an
+    edit to the generator (or its inputs) never serves a stale set."""
+    import hashlib
+    import importlib
+
+    digest = hashlib.sha256(json.dumps(params, sort_keys=True).encode())
+    for module in _SET_SOURCES:
+        digest.update(Path(importlib.import_module(module).__file__).read_bytes())
+    return digest.hexdigest()[:24]
+
+
+def build_set(spec: SetSpec, cfg: RunConfig):
+    """The problem set of one grid point: bench.generator.benchmark_set (active bounds) by
+    default, the plain problem_set from t = 0 with cfg.paper_bounds, the near-singular start of
+    the singular task for HARD_TASKS; loaded from the cache when it was built before."""
+    from bench.generator import ProblemSet
+
+    params = set_params(spec, cfg)
+    if not cfg.cache:
+        return _generate(params)
+    path = cache_dir() / f"{spec.label}-{cache_key(params)}.npz"
+    if path.is_file():
+        try:
+            return ProblemSet.load(path)
+        except ValueError:
+            pass  # a damaged cache file: rebuild it
+    pset = _generate(params)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+        pset.save(tmp)
+        os.replace(tmp, path)  # atomic: a parallel run never reads half a file
+    except OSError:
+        pass  # an unwritable cache costs time, never the run
+    return pset
 
 
 def m_label(qp: CoopQP) -> str:
@@ -525,7 +624,7 @@ def _check_same_sets(meta_path: Path, cfg: RunConfig) -> None:
         old = json.loads(meta_path.read_text(encoding="utf-8"))["config"]
     except (ValueError, KeyError, TypeError):
         raise ValueError(f"{meta_path} is not a run's meta JSON; cannot resume.") from None
-    for key in ("count", "period_s", "seed"):
+    for key in ("count", "period_s", "seed", "paper_bounds"):
         if old.get(key) != getattr(cfg, key):
             raise ValueError(f"cannot resume: the stored run used {key} = {old.get(key)!r}, "
                              f"this one {getattr(cfg, key)!r}; use the same value or a new --out.")
@@ -563,9 +662,12 @@ class Agreement:
 BASELINES = frozenset({"pinv"})
 #: (solver, problem) -> why it fails there; must stay honest (found=False), and is reported.
 KNOWN_FAILURES = {
-    ("qpsolvers:highs", "transport-k2-m6-0003"): "HiGHS 1.16: model status 'Solve error'",
-    ("dualnet-ode", "random-k2-m6-seed0-0003"): "scipy ODE run ends at max_iter short of tol",
-    ("dualnet-ode", "random-k3-m4_6_7-seed0-0000"): "scipy ODE run ends at max_iter short of tol",
+    ("qpsolvers:highs", "transport-k2-m6-eta0.06759-0477"):
+        "HiGHS 1.16: model status 'Solve error'",
+    ("dualnet-ode", "random-k2-m6-seed0-eta0.131-0351"):
+        "scipy ODE run ends at max_iter short of tol",
+    ("dualnet-ode", "random-k3-m4_6_7-seed0-eta0.1244-0000"):
+        "scipy ODE run ends at max_iter short of tol",
 }
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -86,6 +87,8 @@ class Sleeper(Solver):
         time.sleep(0.05)
         return Oracle().solve(qp, warm)
 
+
+REAL_BUILD_SET = runner.build_set  # the autouse fixture below replaces it
 
 TEST_SOLVERS = {"oracle": Oracle, "interrupting": Interrupting, "faulty": Faulty,
                 "garbage": Garbage, "sleeper": Sleeper}
@@ -243,3 +246,60 @@ def test_check_agreement_passes_and_flags_disagreement(monkeypatch, capsys):
     assert cli.main(["check", "--solvers", "oracle,null"]) == 1
     out = capsys.readouterr().out
     assert "DISAGREE null on agree-0000" in out
+
+
+def test_set_params_pick_benchmark_paper_and_singular_sets():
+    default = runner.set_params(runner.SetSpec("transport"), runner.RunConfig())
+    assert default["kind"] == "benchmark" and default["period_s"] == 0.05
+    paper = runner.set_params(runner.SetSpec("transport"), runner.RunConfig(paper_bounds=True))
+    assert paper["kind"] == "plain" and paper["period_s"] == runner.PAPER_PERIOD_S
+    singular = runner.set_params(runner.SetSpec("singular"), runner.RunConfig())
+    assert singular["kind"] == "plain"
+    with pytest.raises(ValueError, match="singular set spans at most"):
+        runner._generate(runner.set_params(runner.SetSpec("singular"), runner.RunConfig(count=40)))
+    with pytest.raises(ValueError, match="period_s"):
+        runner.RunConfig(period_s=-1.0)
+
+
+def test_build_set_caches_by_parameters(tmp_path, monkeypatch):
+    monkeypatch.setenv("DUALNET_BENCH_CACHE", str(tmp_path))
+    built = []
+
+    def generate(params):
+        built.append(params)
+        pset = fake_set(f"{params['scenario']}-{params['count']}", params["count"])
+        pset.items = [replace(it, configurations=(np.zeros(3),), y=_unbounded(it.qp)[1],
+                              z_box=np.zeros(3)) for it in pset]  # complete: savable
+        return pset
+
+    monkeypatch.setattr(runner, "_generate", generate)
+    spec = runner.SetSpec("random", 2, 6)
+    first = REAL_BUILD_SET(spec, runner.RunConfig(count=2))
+    again = REAL_BUILD_SET(spec, runner.RunConfig(count=2))
+    assert len(built) == 1 and [it.name for it in again] == [it.name for it in first]
+    np.testing.assert_array_equal(again[1].solution, first[1].solution)
+    REAL_BUILD_SET(spec, runner.RunConfig(count=3))  # other parameters: another file
+    REAL_BUILD_SET(spec, runner.RunConfig(count=2, cache=False))
+    assert len(built) == 3 and len(list(tmp_path.glob("*.npz"))) == 2
+    next(tmp_path.glob("*.npz")).write_bytes(b"damaged")
+    REAL_BUILD_SET(spec, runner.RunConfig(count=2))
+    REAL_BUILD_SET(spec, runner.RunConfig(count=3))
+    assert len(built) == 4  # the damaged file was rebuilt, the other one reused
+
+
+def test_default_sets_have_active_bounds_that_pinv_misses():
+    """The default transport set (eta tightened) has an active bound; pinv, which ignores the
+    bounds, is then unsuccessful there; the singular set is near-singular."""
+    from bench import metrics
+
+    pset = REAL_BUILD_SET(runner.SetSpec("transport"), runner.RunConfig(count=3, cache=False))
+    active = [it for it in pset if it.feasible and it.active().any()]
+    assert active and len({it.name for it in pset}) == 3
+    pinv = solvers.make("pinv", "mid")
+    for it in active:
+        result = pinv.solve(it.qp)
+        m = metrics.evaluate(it.qp, result, it.solution, "mid")
+        assert not metrics.is_success(result.found, m, "mid", True)
+    singular = REAL_BUILD_SET(runner.SetSpec("singular"), runner.RunConfig(count=3, cache=False))
+    s = singular.summary()
+    assert s["sigma_min"] < 1e-2 and s["infeasible"] == 0 and s["t_range_s"] == (0.0, 0.2)
