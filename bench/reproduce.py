@@ -44,9 +44,12 @@ EPS_SWEEP = (1e-2, 1e-3, 1e-4, 1e-5)
 #: period's lambda (tol below reach, so each period runs exactly this many).
 NETWORK_ITERATIONS = 10
 NETWORK_OPTIONS = {"max_iter": NETWORK_ITERATIONS, "tol": 1e-300}
-#: At T_s = 1 ms, runs of these solvers cover the full tasks; the others the first
-#: SHORT_HORIZON_S (all of them together at 1 ms would take about 35 min on 2 cores).
-FULL_AT_1MS = ("dualnet", "exact")
+#: At T_s = 1 ms, runs of these solvers (the network and the native APIs, each well under a
+#: millisecond per solve) cover the full tasks; the others (CVXPY, the qpsolvers path and the
+#: ODE network, 1-9 ms per solve) the first SHORT_HORIZON_S: all of them in full at 1 ms would
+#: take about 35 min on 2 cores.
+FULL_AT_1MS = ("dualnet", "dualnet-rk4", "exact", "pinv", "osqp", "proxsuite",
+               "proxsuite-modules", "clarabel")
 SHORT_HORIZON_S = 2.0
 QUICK_HORIZON_S = 1.0
 
