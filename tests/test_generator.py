@@ -156,8 +156,10 @@ def test_agreement_set_is_exact_and_varied():
                                        atol=1e-12)
 
 
-def test_cli_problems(capsys, tmp_path):
+def test_cli_problems(capsys, tmp_path, monkeypatch):
     from bench.cli import main
+
+    monkeypatch.setenv("DUALNET_BENCH_CACHE", str(tmp_path / "cache"))
 
     out = tmp_path / "one.npz"
     assert main(["problems", "--scenario", "random", "--k", "2", "--m", "4-5", "--count", "3",
@@ -167,6 +169,11 @@ def test_cli_problems(capsys, tmp_path):
     assert len(ProblemSet.load(out)) == 3
     assert main(["problems", "--count", "2", "--eta", "1", "--save", str(out)]) == 2
     assert "--save writes one set" in capsys.readouterr().err
+    assert main(["problems", "--scenario", "singular", "--count", "3", "--save", str(out)]) == 0
+    assert "3 problems, k = 2" in capsys.readouterr().out
+    assert ProblemSet.load(out).summary()["sigma_min"] < 1e-2
+    assert main(["problems", "--paper-bounds"]) == 2
+    assert "--paper-bounds applies to --grid" in capsys.readouterr().err
 
 
 def test_names_are_unique_and_carry_the_settings():

@@ -303,3 +303,11 @@ def test_default_sets_have_active_bounds_that_pinv_misses():
     singular = REAL_BUILD_SET(runner.SetSpec("singular"), runner.RunConfig(count=3, cache=False))
     s = singular.summary()
     assert s["sigma_min"] < 1e-2 and s["infeasible"] == 0 and s["t_range_s"] == (0.0, 0.2)
+
+
+def test_cli_run_flags_for_bounds_and_cache():
+    parse = cli.build_parser().parse_args
+    plain = cli._run_config(parse(["run", "--paper-bounds", "--no-cache"]))
+    assert plain.paper_bounds is True and plain.cache is False
+    default = cli._run_config(parse(["run"]))
+    assert default.paper_bounds is False and default.cache is True and default.period_s is None
