@@ -99,7 +99,8 @@ class CoopQP:
             bad = np.flatnonzero(lo > hi)
             if bad.size:
                 raise ValueError(
-                    f"lower[{i}] > upper[{i}] at joint(s) {bad.tolist()}; bounds need lower <= upper."
+                    f"lower[{i}] > upper[{i}] at joint(s) {bad.tolist()}; "
+                    "bounds need lower <= upper."
                 )
         object.__setattr__(self, "jacobians", jacs)
         object.__setattr__(self, "v_d", v_d)

@@ -124,7 +124,7 @@ def test_scenarios_reject_bad_input(name, kw, words):
     ("dualnet-rk4", "mid", dict(step=np.nan), "step must be a positive finite"),
     ("dualnet", "mid", dict(max_iter=0), "max_iter must be a positive integer"),
     ("dualnet", "mid", dict(bogus=1), "unknown dualnet option(s) bogus"),
-    ("clarabel", "mid", dict(bogus=1), "clarabel has no setting 'bogus'"),
+    ("clarabel", "mid", dict(bogus=1), "unknown clarabel option(s) bogus"),
 ])
 def test_solvers_make_rejects_bad_input(name, preset, options, words):
     with pytest.raises(ValueError) as err:
