@@ -5,9 +5,13 @@ configurations (Jacobians, Remark 1 bounds when the scenario asks) and rolls the
 with the exact solution, theta <- theta + period_s * theta_dot* (explicit Euler on eq. 2), so
 every solver later faces the same problems. Where an item is infeasible the arms move with the
 clipped least-squares step g(J_i^+ v_d) instead, and the item records no solution.
+Every item also keeps `previous`, the QP one period_s earlier along the same rollout (None for
+the sample at t = 0): the QP a real-time controller has just solved, which the runner's warm
+mode solves first so that the timed solve starts from it.
 
 A set is saved as one .npz holding per-item flattened arrays plus their shapes; `load` checks
-the schema and refuses anything else with one clear sentence.
+the schema (SCHEMA; files of OLD_SCHEMAS load with previous = None) and refuses anything else
+with one clear sentence.
 """
 
 from __future__ import annotations
@@ -25,14 +29,17 @@ import numpy as np
 from bench.problem import CoopQP
 from solvers.exact import exact_solve
 
-SCHEMA = "dualnet-bench/problem-set/1"
+SCHEMA = "dualnet-bench/problem-set/2"
+#: Older schemas still read: /1 had no `previous` QPs (its items load with previous = None).
+OLD_SCHEMAS = ("dualnet-bench/problem-set/1",)
 #: A joint counts as at its bound when within this (rad/s) of it.
 ACTIVE_TOL = 1e-9
 
 
 @dataclass(frozen=True, eq=False)
 class ProblemItem:
-    """One QP (5) with its exact answer. solution/y/z_box are None where infeasible."""
+    """One QP (5) with its exact answer. solution/y/z_box are None where infeasible;
+    `previous` is the QP one period_s earlier on the same rollout (None at t = 0)."""
 
     name: str
     qp: CoopQP
@@ -41,6 +48,7 @@ class ProblemItem:
     t: float
     y: np.ndarray | None = None
     z_box: np.ndarray | None = None
+    previous: CoopQP | None = None
 
     @property
     def feasible(self) -> bool:
@@ -102,6 +110,7 @@ class ProblemSet:
         """Write the set as .npz (no pickles: per-item arrays flattened, shapes alongside)."""
         items = self.items
         feas = np.array([it.feasible for it in items], dtype=bool)
+        prev = [it.previous for it in items if it.previous is not None]
         cat = _concat
         np.savez_compressed(
             Path(path),
@@ -123,6 +132,11 @@ class ProblemSet:
             x=cat(it.solution for it in items if it.feasible),
             y=cat(it.y for it in items if it.feasible),
             z_box=cat(it.z_box for it in items if it.feasible),
+            has_previous=np.array([it.previous is not None for it in items], dtype=bool),
+            prev_J=cat(J.ravel() for p in prev for J in p.jacobians),
+            prev_v_d=cat(p.v_d for p in prev),
+            prev_lower=cat(p.lb for p in prev),
+            prev_upper=cat(p.ub for p in prev),
         )
 
     @classmethod
@@ -136,12 +150,14 @@ class ProblemSet:
                 arrays = {key: data[key] for key in data.files}
         except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
             raise ValueError(f"{path} is not a readable .npz problem set ({exc}).") from None
-        if str(arrays.get("schema", "")) != SCHEMA:
-            raise ValueError(f"{path} is not a problem set of schema {SCHEMA!r}.")
+        schema = str(arrays.get("schema", ""))
+        if schema != SCHEMA and schema not in OLD_SCHEMAS:
+            raise ValueError(f"{path} is not a problem set of schema {SCHEMA!r} (or of "
+                             f"{', '.join(map(repr, OLD_SCHEMAS))}), but of {schema!r}.")
         try:
             return _unpack(arrays)
         except (KeyError, ValueError, IndexError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path} has schema {SCHEMA!r} but inconsistent contents: "
+            raise ValueError(f"{path} has schema {schema!r} but inconsistent contents: "
                              f"{exc}") from None
 
 
@@ -168,12 +184,18 @@ class _Reader:
             raise ValueError(f"array {self.name!r} has {self.flat.size - self.pos} values too many")
 
 
+_PREV_KEYS = ("prev_J", "prev_v_d", "prev_lower", "prev_upper")
+
+
 def _unpack(a: dict[str, np.ndarray]) -> ProblemSet:
-    readers = {key: _Reader(key, a[key]) for key in
-               ("J", "v_d", "lower", "upper", "q", "x", "y", "z_box")}
-    arm_m = _Reader("m", a["m"])
     count = a["names"].shape[0]
-    for key in ("t", "k", "n", "feasible"):
+    if "has_previous" not in a:  # schema /1: no previous QPs
+        a = {**a, "has_previous": np.zeros(count, dtype=bool),
+             **{key: np.zeros(0) for key in _PREV_KEYS}}
+    readers = {key: _Reader(key, a[key]) for key in
+               ("J", "v_d", "lower", "upper", "q", "x", "y", "z_box", *_PREV_KEYS)}
+    arm_m = _Reader("m", a["m"])
+    for key in ("t", "k", "n", "feasible", "has_previous"):
         if a[key].shape != (count,):
             raise ValueError(f"array {key!r} has shape {a[key].shape}, expected ({count},)")
     items = []
@@ -181,19 +203,27 @@ def _unpack(a: dict[str, np.ndarray]) -> ProblemSet:
         k, n = int(a["k"][j]), int(a["n"][j])
         ms = [int(m) for m in arm_m.take(k)]
         take = {key: r.take for key, r in readers.items()}
-        jacs = tuple(take["J"](n * m).reshape(n, m) for m in ms)
-        qp = CoopQP(jacs, take["v_d"](n), tuple(take["lower"](m) for m in ms),
-                    tuple(take["upper"](m) for m in ms))
+        qp = _read_qp(take, "", n, ms)
+        previous = _read_qp(take, "prev_", n, ms) if bool(a["has_previous"][j]) else None
         configs = tuple(take["q"](m).copy() for m in ms)
         x = y = z = None
         if bool(a["feasible"][j]):
             x, y, z = (take["x"](qp.size).copy(), take["y"](k * n).copy(),
                        take["z_box"](qp.size).copy())
-        items.append(ProblemItem(str(a["names"][j]), qp, x, configs, float(a["t"][j]), y, z))
+        items.append(ProblemItem(str(a["names"][j]), qp, x, configs, float(a["t"][j]), y, z,
+                                 previous))
     for r in (*readers.values(), arm_m):
         r.done()
     return ProblemSet(str(a["scenario"]), float(a["period_s"]), items,
                       json.loads(str(a["meta"])))
+
+
+def _read_qp(take, prefix: str, n: int, ms: list[int]) -> CoopQP:
+    """The next QP (5) off the readers whose keys start with `prefix`."""
+    jacs = tuple(take[prefix + "J"](n * m).copy().reshape(n, m) for m in ms)
+    return CoopQP(jacs, take[prefix + "v_d"](n).copy(),
+                  tuple(take[prefix + "lower"](m).copy() for m in ms),
+                  tuple(take[prefix + "upper"](m).copy() for m in ms))
 
 
 # --- generation ------------------------------------------------------------------------------
@@ -242,7 +272,7 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
     base, *rest = scenario.name.split("-")
     prefix = "-".join([base, f"k{len(q)}", f"m{_m_label(ms)}",
                        *(tok for tok in rest if not tok.startswith("k")), *_name_tag(scenario)])
-    items, warm_y = [], None
+    items, warm_y, previous = [], None, None
     for step in range(int(count) * int(stride) - int(stride) + 1):
         keep = step % int(stride)
         t = step * period_s
@@ -252,16 +282,18 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
         if res.status == "optimal":
             if keep == 0:
                 items.append(ProblemItem(f"{prefix}-{step:04d}", qp, res.x, configs, t,
-                                         res.y, res.z_box))
+                                         res.y, res.z_box, previous))
             steps, warm_y = qp.split(res.x), res.y
         elif res.status == "infeasible":
             if keep == 0:
-                items.append(ProblemItem(f"{prefix}-{step:04d}", qp, None, configs, t))
+                items.append(ProblemItem(f"{prefix}-{step:04d}", qp, None, configs, t,
+                                         previous=previous))
             steps, warm_y = _fallback_step(qp), None
         else:  # the reference failed to certify a feasible QP: no honest item to record
             raise RuntimeError(f"exact reference failed at {prefix} t = {t}: "
                                f"{res.extras.get('reason')}")
         q = [qi + period_s * si for qi, si in zip(q, steps, strict=True)]
+        previous = qp
     meta = {"scenario": scenario.name, "seed": seed, "count": int(count),
             "period_s": float(period_s), "stride": int(stride), "ms": ms,
             **_jsonable(scenario_kw)}

@@ -3,11 +3,14 @@
 `dualnet-bench run --isolate` sends every timed solve (bench.runner.timed_solve) to one
 long-lived worker process over a pipe; the worker makes the solvers from the registry and keeps
 the warm-mode solver between solves, so isolation costs one pickle round trip per problem, not a
-process start. When the worker dies (a segfault or abort in a backend: SIGSEGV, SIGABRT) the
-solve becomes Result.failure("error", "worker died: signal SIGABRT") and the next solve starts a
-fresh worker. When it runs past its deadline (the per-solve time limit for each repeat, plus a
-grace for making the solver) the worker is killed and the solve is recorded as "time_limit";
-in-process, an overrun can only be noticed after the solve returns.
+process start. In warm mode the worker also makes the priming solve of the previous period's
+QP (timed_solve's `prime`) itself, so a backend that recognises its own last answer sees the
+same objects as in-process. When the worker dies (a segfault or abort in a backend: SIGSEGV,
+SIGABRT) the solve becomes Result.failure("error", "worker died: signal SIGABRT") and the next
+solve starts a fresh worker. When it runs past its deadline (the per-solve time limit for each
+repeat, twice that with a priming solve, plus a grace for making the solver) the worker is
+killed and the solve is recorded as "time_limit"; in-process, an overrun can only be noticed
+after the solve returns.
 
 The worker is forked where the platform allows (Linux): it then inherits the solvers registered
 in the parent, test-only ones included, and starts in milliseconds. Elsewhere it is spawned and
@@ -46,7 +49,8 @@ class SolveSpec:
 
 
 def _serve(conn) -> None:
-    """The worker's loop: receive (spec, new, qp, warm, repeats, limit), answer a Timing."""
+    """The worker's loop: receive (spec, new, qp, warm, repeats, limit, prime), answer a
+    Timing."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     faulthandler.disable()  # a crash is reported as a row, not as a stack dump on stderr
     local = InProcess()
@@ -57,8 +61,8 @@ def _serve(conn) -> None:
             return
         if request is None:
             return
-        spec, new, qp, warm, repeats, limit = request
-        timing = local.solve(spec, qp, warm, repeats, limit, new)
+        spec, new, qp, warm, repeats, limit, prime = request
+        timing = local.solve(spec, qp, warm, repeats, limit, new, prime=prime)
         try:
             conn.send(timing)
         except Exception as exc:  # an unpicklable Result: say so instead of dying
@@ -91,8 +95,8 @@ def describe_exit(exitcode: int | None) -> str:
 class Isolated:
     """A worker process that runs timed solves; restarted after it dies or is killed.
 
-    `solve(spec, qp, warm, repeats, time_limit_s, new=False, deadline_s=None) -> Timing`
-    mirrors bench.runner.timed_solve. Use as a context manager, or call `close()`.
+    `solve(spec, qp, warm, repeats, time_limit_s, new=False, deadline_s=None, prime=None)
+    -> Timing` mirrors bench.runner.timed_solve. Use as a context manager, or call `close()`.
     """
 
     def __init__(self) -> None:
@@ -125,17 +129,19 @@ class Isolated:
         return proc.exitcode
 
     def solve(self, spec: SolveSpec, qp: CoopQP, warm: Result | None, repeats: int,
-              time_limit_s: float, new: bool = False,
-              deadline_s: float | None = None) -> Timing:
-        """One timed_solve in the worker; a dead or overrunning worker gives a failure."""
+              time_limit_s: float, new: bool = False, deadline_s: float | None = None,
+              prime: CoopQP | None = None) -> Timing:
+        """One timed_solve in the worker; a dead or overrunning worker gives a failure. The
+        default deadline allows each repeat its time limit, twice with a priming solve."""
         if self._proc is None or not self._proc.is_alive():
             if self._proc is not None:
                 self._stop(kill=False)
             self._start()
             new = True
-        deadline = deadline_s if deadline_s is not None else repeats * time_limit_s + GRACE_S
+        per_repeat = time_limit_s * (1 if prime is None else 2)
+        deadline = deadline_s if deadline_s is not None else repeats * per_repeat + GRACE_S
         try:
-            self._conn.send((spec, new, qp, warm, repeats, time_limit_s))
+            self._conn.send((spec, new, qp, warm, repeats, time_limit_s, prime))
             ready = self._conn.poll(deadline)
             if ready:
                 return self._conn.recv()
@@ -179,8 +185,8 @@ class InProcess:
         self._instance, self._key = None, None
 
     def solve(self, spec: SolveSpec, qp: CoopQP, warm: Result | None, repeats: int,
-              time_limit_s: float, new: bool = False,
-              deadline_s: float | None = None) -> Timing:
+              time_limit_s: float, new: bool = False, deadline_s: float | None = None,
+              prime: CoopQP | None = None) -> Timing:
         factory = _factory(spec)
         try:
             if spec.mode == "warm":
@@ -189,7 +195,7 @@ class InProcess:
                 solver = self._instance
             else:
                 solver = factory
-            return timed_solve(solver, qp, warm, repeats, time_limit_s)
+            return timed_solve(solver, qp, warm, repeats, time_limit_s, prime)
         except Exception as exc:  # the solver could not be made: a row, the run goes on
             result = Result.failure("error", f"{type(exc).__name__}: {exc}")
             return Timing(result, [math.nan], [0.0], [0.0], result.extras["reason"])

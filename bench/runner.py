@@ -7,9 +7,15 @@ the median of the solver's own build_time and solve_time, and the p95 of solve_t
 
 Modes: `cold` solves each QP alone with a fresh solver per repeat (constructed outside the
 timed section) and warm=None, so the backend's set-up of the QP is inside `runtime` and in
-`build_time`; `warm` walks the problem set in trajectory order with one solver, each solve
-warm-started from the previous Result (the real-time use of the paper's Section 5; in a
-benchmark set the previous item lies `stride` periods back).
+`build_time`. `warm` is the real-time use of the paper's Section 5, "the solver has just
+solved the previous control period's QP": one solver instance per (set, solver, preset), and
+before each timed repeat it solves, untimed and from nothing (warm=None), `item.previous`, the
+QP one period_s earlier on the same rollout (bench.generator); the timed solve of the item is
+then warm-started from that Result. Priming and timed solve are one executor call
+(`timed_solve(..., prime=)`), so an --isolate worker does both itself and a backend that
+recognises its own last answer behaves as in-process. An item without a previous QP (the
+sample at t = 0) is solved from nothing by the same instance. Each warm row thus depends only
+on its item, not on the order or on which rows a resumed run skipped.
 
 Problem sets (`build_set`): bench.generator.benchmark_set by default (eta tightened so bounds
 are active), the plain problem_set from t = 0 with `paper_bounds`, the certified near-singular
@@ -305,11 +311,13 @@ class Timing:
 
 
 def timed_solve(solver: Solver | Callable[[], Solver], qp: CoopQP, warm: Result | None,
-                repeats: int, time_limit_s: float) -> Timing:
+                repeats: int, time_limit_s: float, prime: CoopQP | None = None) -> Timing:
     """Solve `qp` `repeats` times with gc off and record each wall time. `solver` may be a
     factory, called before each repeat outside the timed section (cold mode: a fresh solver
-    each time). A solver that raises gives a failure Result with the reason; one that runs
-    past the limit stops repeating and its Result is marked time_limit.
+    each time). With `prime` (warm mode: the previous period's QP), each repeat first solves
+    `prime` untimed from nothing with the same instance and warm-starts the timed solve from
+    that Result instead of `warm`. A solver that raises gives a failure Result with the
+    reason; one that runs past the limit stops repeating and its Result is marked time_limit.
 
     Everything a solve needs is in the arguments, so this can run in a worker process.
     """
@@ -317,6 +325,8 @@ def timed_solve(solver: Solver | Callable[[], Solver], qp: CoopQP, warm: Result 
     result = Result.failure("error", "no solve ran")
     for _ in range(repeats):
         instance = solver if isinstance(solver, Solver) else solver()
+        if prime is not None:
+            warm = _prime(instance, prime)
         gc.disable()
         try:
             t0 = time.perf_counter()
@@ -339,6 +349,17 @@ def timed_solve(solver: Solver | Callable[[], Solver], qp: CoopQP, warm: Result 
             break
     reason = str(result.extras.get("reason", "")) if not result.found else ""
     return Timing(result, wall, build, solve, reason)
+
+
+def _prime(instance: Solver, qp: CoopQP) -> Result:
+    """The untimed solve of the previous period's QP; a failure is a failure Result (whose
+    missing x makes the timed solve start from nothing), never an exception."""
+    try:
+        result = instance.solve(qp, None)
+    except Exception as exc:
+        return Result.failure("error", f"priming solve: {type(exc).__name__}: {exc}")
+    return result if isinstance(result, Result) else Result.failure("error", "priming solve "
+                                                                    "returned no Result")
 
 
 def _extra(result: Result, key: str) -> float:
@@ -528,16 +549,14 @@ def _run_job(pset, spec: SetSpec, name: str, preset: str, mode: str, cfg: RunCon
     warmup = executor.solve(job, pset[0].qp, None, 1, cfg.time_limit_s, new=True,  # warm-up
                             deadline_s=max(isolate.WARMUP_DEADLINE_S, 10 * cfg.time_limit_s))
     repeats = 1 if warmup.wall and warmup.wall[0] > cfg.long_solve_s else cfg.repeats
-    new = True  # the warm-up must not seed the trajectory's first solve
-    previous: Result | None = None
+    new = True  # a fresh instance after the warm-up
     for problem, item in zip(problems, pset, strict=True):
         if (problem, name, preset, mode) in done:
-            previous = None  # the chain is broken: the next solve starts cold
             continue
-        timing = executor.solve(job, item.qp, previous, repeats, cfg.time_limit_s, new=new)
+        prime = item.previous if mode == "warm" else None
+        timing = executor.solve(job, item.qp, None, repeats, cfg.time_limit_s, new=new,
+                                prime=prime)
         new = False
-        if mode == "warm":
-            previous = timing.result
         yield make_row(problem, spec.scenario, item, name, preset, mode, timing)
 
 

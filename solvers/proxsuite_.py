@@ -8,8 +8,19 @@ eta_minus <= x <= eta_plus (`box_constraints=True`, so no inequality rows). Prox
 decentralised split of Remark 2 that the network (eq. 14) also uses.
 
 Warm start (option warm_mode): "previous" (default) resumes ProxQP's own last state
-(WARM_START_WITH_PREVIOUS_RESULT, penalty parameters included); "vectors" passes the previous
-answer's x and y (WARM_START; ProxQP 0.8 takes no box duals there). A cold solve uses ProxQP's
+(WARM_START_WITH_PREVIOUS_RESULT, penalty parameters included) when `warm` is, by value, the
+answer this workspace produced last (np.array_equal on x and y, so a pickled copy coming back
+from a worker process counts the same as the object itself); any other warm Result, or
+warm_mode "vectors", passes that answer's x and y (WARM_START; ProxQP 0.8 takes no box duals
+there).
+
+Iterations are capped at max_iter = MAX_ITER outer (augmented-Lagrangian) iterations, each of
+at most max_iter_in = 1500 inner ones (both overridable options). Resumed from the state of a
+QP far away along the trajectory, ProxQP 0.8 can stall at a small mu_eq: at its own default
+of 10_000 outer iterations that was up to 15 million inner ones (over 100 s) on
+random-k8-m6-seed0-eta0.1318-0157; solves that succeed on the benchmark and agreement sets
+need at most ~100 outer iterations. ProxQP has no time limit setting, so the runner's per-solve
+limit is applied by the harness, not the backend. A cold solve uses ProxQP's
 default EQUALITY_CONSTRAINED_INITIAL_GUESS, which on these QPs (few active bounds) is already
 close: along the slowly varying QPs of tests/test_agreement.py::_trajectory both warm modes
 took more ProxQP iterations than cold solves (compare `Result.iterations`).
@@ -44,6 +55,8 @@ _STATUS = {
     "PROXQP_DUAL_INFEASIBLE": "infeasible",
 }
 _GUESS = proxqp.InitialGuess
+#: Default cap on ProxQP's outer iterations (see the module docstring); option max_iter.
+MAX_ITER = 1_000
 
 
 class _Workspace:
@@ -67,7 +80,7 @@ class _Workspace:
             self.fresh = False
             x0, y0, _ = warm_parts(warm, qp)
         with Timer() as run:
-            if self.resume and warm is not None and warm is self.last:
+            if self.resume and _same_answer(warm, self.last):
                 s.settings.initial_guess = _GUESS.WARM_START_WITH_PREVIOUS_RESULT
                 s.solve()
             elif x0 is not None:  # warm start from the previous answer's x and y
@@ -80,6 +93,15 @@ class _Workspace:
                 s.solve()
         self.last = _result(s.results, build.elapsed, run.elapsed)
         return self.last
+
+
+def _same_answer(warm: Result | None, last: Result | None) -> bool:
+    """Is `warm` (by value: a pickled copy counts) the answer `last` this workspace gave?"""
+    if warm is None or last is None or warm.x is None or last.x is None:
+        return False
+    same_y = (warm.y is None) == (last.y is None) and (
+        warm.y is None or np.array_equal(warm.y, last.y))
+    return bool(np.array_equal(warm.x, last.x) and same_y)
 
 
 def _result(res, build_time: float, solve_time: float) -> Result:
@@ -107,7 +129,8 @@ class ProxSuiteSolver(Solver):
             raise ValueError(
                 f"proxsuite warm_mode must be 'vectors' or 'previous', got {warm_mode!r}.")
         self.resume = warm_mode == "previous"
-        self.settings = {"verbose": False, **backend_tolerance("proxqp", self.tolerance), **opts}
+        self.settings = {"verbose": False, "max_iter": MAX_ITER,
+                         **backend_tolerance("proxqp", self.tolerance), **opts}
         self._cache: dict[tuple, _Workspace] = {}
 
     def versions(self) -> dict[str, str]:
@@ -138,7 +161,7 @@ class ProxSuiteModulesSolver(ProxSuiteSolver):
 
     @guarded
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
-        own = self.resume and warm is not None and warm is self._last
+        own = self.resume and _same_answer(warm, self._last)
         x0, y0, z0 = warm_parts(warm, qp)
         parts = []
         for i, sub in enumerate(qp.modules()):

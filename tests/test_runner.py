@@ -43,18 +43,26 @@ def fake_set(label: str, count: int = 3, k: int = 1, infeasible_last: bool = Fal
         bad = infeasible_last and j == count - 1
         qp = _qp(0.2 + 0.1 * j, v=100.0 if bad else 1.0, k=k)
         x = None if bad else _unbounded(qp)[0]
-        items.append(ProblemItem(f"{label}-{j:04d}", qp, x, (), 0.01 * j))
+        previous = None if j == 0 else _qp(0.15 + 0.1 * j, k=k)  # one period before item j
+        items.append(ProblemItem(f"{label}-{j:04d}", qp, x, (), 0.01 * j, previous=previous))
     return ProblemSet(label, 0.01, items, {})
 
 
+def same(a: CoopQP, b: CoopQP) -> bool:
+    """Same QP (5) by value (CoopQP compares by identity)."""
+    return all(np.array_equal(u, v) for u, v in zip(
+        (a.A(), a.b, a.lb, a.ub), (b.A(), b.b, b.lb, b.ub), strict=True))
+
+
 class Oracle(Solver):
-    """Solves the unbounded case exactly and counts its calls; found=False when v is huge."""
+    """Solves the unbounded case exactly and records each call's (instance, qp, warm);
+    found=False when v is huge."""
 
     name = "oracle"
     calls: list = []
 
     def solve(self, qp, warm=None):
-        Oracle.calls.append(warm)
+        Oracle.calls.append((self, qp, warm))
         x, lam = _unbounded(qp)
         if qp.bound_violation(x) > 0:
             return Result.failure("infeasible", "bounds cannot reach v_d")
@@ -136,13 +144,23 @@ def test_tiny_run_writes_the_issue_columns_in_order(tmp_path):
     assert "oracle" in meta["solvers"]
 
 
-def test_warm_mode_chains_results_and_cold_mode_does_not(tmp_path):
-    runner.run(cfg(solvers=("oracle",), modes=("warm",), repeats=1), tmp_path)
-    timed = Oracle.calls[1:]  # the first call is the warm-up
-    assert timed[0] is None and all(isinstance(w, Result) for w in timed[1:])
+def test_warm_mode_primes_with_the_previous_qp_and_cold_mode_does_not(tmp_path):
+    runner.run(cfg(solvers=("oracle",), modes=("warm",), repeats=2), tmp_path)
+    pset = fake_set("random-k1-m3", 3)
+    calls = Oracle.calls[1:]  # the first call is the warm-up
+    first, rest = calls[:2], calls[2:]  # item 0 has no previous QP: 2 repeats from nothing
+    assert all(same(c[1], pset[0].qp) and c[2] is None for c in first)
+    assert len(rest) == 2 * 2 * 2  # items 1 and 2, two repeats, each a prime + a timed solve
+    for j, (prime, timed) in enumerate(zip(rest[::2], rest[1::2], strict=True)):
+        item = pset[1 + j // 2]
+        assert same(prime[1], item.previous) and prime[2] is None  # untimed, from nothing
+        assert same(timed[1], item.qp) and timed[0] is prime[0]  # same instance
+        assert np.array_equal(timed[2].x, _unbounded(item.previous)[0])  # warm from the prime
+    assert len({c[0] for c in calls}) == 1  # one instance for the whole set
     Oracle.calls = []
     runner.run(cfg(solvers=("oracle",), modes=("cold",), repeats=1), tmp_path)
-    assert all(w is None for w in Oracle.calls)
+    assert all(c[2] is None for c in Oracle.calls)
+    assert all(same(c[1], it.qp) for c, it in zip(Oracle.calls[1:], pset, strict=True))
 
 
 def test_resume_skips_finished_rows(tmp_path):
