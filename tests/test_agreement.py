@@ -187,3 +187,25 @@ def test_warm_sequence_equals_cold(name):
         assert warm.found and cold.found, (i, warm.status, cold.status)
         assert np.max(np.abs(warm.x - cold.x)) <= 1e-6, i
         previous = warm
+
+
+@pytest.mark.parametrize("name", [n for n in ("proxsuite", "proxsuite-modules")
+                                  if n in QP_SOLVERS])
+def test_proxsuite_resumes_from_a_pickled_copy_as_from_its_own_result(name):
+    """Warm start by value: a copy of the last Result (as an --isolate worker gets it back)
+    resumes ProxQP's own state exactly as the object itself does; another solver's equal
+    answer would not be its state, so 'vectors' (from x and y) is a different start."""
+    import pickle
+
+    qps = _trajectory()
+    own, copied, vectors = (solvers.make(name, "high"), solvers.make(name, "high"),
+                            solvers.make(name, "high", warm_mode="vectors"))
+    differs = 0
+    for before, qp in zip(qps[:-1], qps[1:], strict=True):
+        a = own.solve(qp, own.solve(before))
+        b = copied.solve(qp, pickle.loads(pickle.dumps(copied.solve(before))))
+        c = vectors.solve(qp, vectors.solve(before))
+        assert a.found and b.found and c.found
+        assert a.iterations == b.iterations and np.array_equal(a.x, b.x)
+        differs += a.iterations != c.iterations or not np.array_equal(a.x, c.x)
+    assert differs  # the test can tell a resumed start from a vectors one

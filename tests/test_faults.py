@@ -82,13 +82,30 @@ class Interrupts(Solver):
         return Good().solve(qp)
 
 
+class Remembers(Solver):
+    """Exact answers; iterations 1 when warm is (by identity) its own last Result, as a stateful
+    backend resumes its own state, 2 when given another warm Result, 3 from nothing."""
+
+    name = "t-remembers"
+
+    def __init__(self, preset="mid", **options):
+        super().__init__(preset, **options)
+        self._last = None
+
+    def solve(self, qp, warm=None):
+        result = Good().solve(qp)
+        result.iterations = 3 if warm is None else 1 if warm is self._last else 2
+        self._last = result
+        return result
+
+
 def _broken_factory(preset="mid", **options):
     raise RuntimeError("cannot construct")
 
 
 FAULTY = {"t-good": Good, "t-raises": Raises, "t-nan": NaNs, "t-size": WrongSize,
           "t-none": NotAResult, "t-sleeps": Sleeps, "t-abort": Aborts, "t-ctrlc": Interrupts,
-          "t-ctor": _broken_factory}
+          "t-ctor": _broken_factory, "t-remembers": Remembers}
 
 
 @pytest.fixture(scope="module")
@@ -176,12 +193,26 @@ def test_isolate_time_limit_kills_the_worker(tmp_path):
 
 
 def test_isolated_rows_match_in_process_rows(tmp_path):
-    runner.run(cfg(["t-good", "t-raises"]), tmp_path / "a")
-    runner.run(cfg(["t-good", "t-raises"]), tmp_path / "b", isolate=True)
-    keep = ("problem", "solver", "mode", "found", "status", "success", "reason", "x_error")
+    names = ["t-good", "t-raises", "proxsuite"]  # proxsuite: deterministic and stateful
+    runner.run(cfg(names), tmp_path / "a")
+    runner.run(cfg(names), tmp_path / "b", isolate=True)
+    keep = ("problem", "solver", "mode", "found", "status", "success", "reason", "x_error",
+            "iterations")
     a = [{k: r[k] for k in keep} for r in rows(tmp_path / "a")]
     b = [{k: r[k] for k in keep} for r in rows(tmp_path / "b")]
     assert a == b
+
+
+def test_warm_rows_resume_the_primed_state_in_process_and_isolated(tmp_path):
+    for out, isolated in (("a", False), ("b", True)):
+        runner.run(cfg(["t-remembers"], modes=("warm",), repeats=2), tmp_path / out,
+                   isolate=isolated)
+    keep = ("problem", "found", "status", "success", "iterations", "x_error")
+    a = [{k: r[k] for k in keep} for r in rows(tmp_path / "a")]
+    b = [{k: r[k] for k in keep} for r in rows(tmp_path / "b")]
+    assert a == b
+    # t = 0 has no previous QP (from nothing); later items resume the primed solve's own state
+    assert [r["iterations"] for r in a] == ["3", "1", "1"]
 
 
 def test_describe_exit():

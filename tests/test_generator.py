@@ -86,6 +86,22 @@ def test_infeasible_items_recorded_and_rolled_with_clipped_step():
         np.testing.assert_allclose(qb, qa + 0.01 * step, atol=1e-15)
 
 
+def _qp_arrays(qp: CoopQP) -> tuple[np.ndarray, ...]:
+    return (*qp.jacobians, qp.v_d, *qp.lower, *qp.upper)
+
+
+def test_previous_is_the_qp_one_period_earlier_on_the_rollout():
+    team = _team(eta=0.48)
+    dense = problem_set(team, period_s=0.02, count=7)
+    strided = problem_set(team, period_s=0.02, count=3, stride=3)  # steps 0, 3, 6
+    assert dense[0].previous is None and strided[0].previous is None
+    for a, b in zip(dense.items[:-1], dense.items[1:], strict=True):
+        assert b.previous is a.qp
+    for j, item in zip((3, 6), strided.items[1:], strict=True):
+        for u, v in zip(_qp_arrays(item.previous), _qp_arrays(dense[j - 1].qp), strict=True):
+            np.testing.assert_array_equal(u, v)  # step j - 1, not the previous kept item
+
+
 def test_save_load_round_trip(tmp_path):
     ps = problem_set(_team(v=(0, 0.3, 0.1), eta=0.4), period_s=0.05, count=3)
     bad = problem_set(_team(v=(0, 5.0, 0)), period_s=0.05, count=2)
@@ -105,7 +121,27 @@ def test_save_load_round_trip(tmp_path):
                           (*b.qp.jacobians, *b.qp.lower, *b.qp.upper, *b.configurations),
                           strict=True):
             np.testing.assert_array_equal(pa, pb)
+        assert (a.previous is None) == (b.previous is None)
+        if a.previous is not None:
+            for pa, pb in zip(_qp_arrays(a.previous), _qp_arrays(b.previous), strict=True):
+                np.testing.assert_array_equal(pa, pb)
+    assert sum(it.previous is not None for it in back) == 3  # each part's t = 0 has none
     assert back.summary() == mixed.summary()
+
+
+def test_schema_1_files_load_without_previous(tmp_path):
+    path = tmp_path / "new.npz"
+    problem_set(_team(), period_s=0.05, count=3).save(path)
+    with np.load(path) as data:
+        arrays = {key: data[key] for key in data.files
+                  if key != "has_previous" and not key.startswith("prev_")}
+    old = tmp_path / "old.npz"
+    np.savez(old, **{**arrays, "schema": np.array("dualnet-bench/problem-set/1")})
+    back = ProblemSet.load(old)
+    assert len(back) == 3 and all(it.previous is None for it in back)
+    np.savez(old, **{**arrays, "schema": np.array("dualnet-bench/problem-set/9")})
+    with pytest.raises(ValueError, match="problem-set/9"):
+        ProblemSet.load(old)
 
 
 def test_load_refuses_bad_files(tmp_path):
