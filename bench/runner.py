@@ -170,9 +170,11 @@ class RunConfig:
         return [n for n in solvers.available() if n not in HARNESS_ONLY | REFERENCE]
 
     def planned_solves(self) -> int:
-        """Most solver calls the run will make (warm-up included; slow solvers make fewer)."""
-        per_set = len(self.solver_names()) * len(self.presets) * len(self.modes)
-        return len(self.sets()) * per_set * (self.count * self.repeats + 1)
+        """Most solver calls the run will make (warm-up and warm mode's priming solves
+        included; slow solvers make fewer)."""
+        per_mode = sum(self.count * self.repeats * (2 if mode == "warm" else 1) + 1
+                       for mode in self.modes)
+        return len(self.sets()) * len(self.solver_names()) * len(self.presets) * per_mode
 
 
 QUICK = RunConfig(scenarios=PAPER_TASKS + ("random",) + HARD_TASKS, ks=(2, 8), ms=(6,), count=2,

@@ -163,6 +163,13 @@ def test_warm_mode_primes_with_the_previous_qp_and_cold_mode_does_not(tmp_path):
     assert all(same(c[1], it.qp) for c, it in zip(Oracle.calls[1:], pset, strict=True))
 
 
+def test_planned_solves_bound_the_calls_priming_included(tmp_path):
+    config = cfg(solvers=("oracle",), repeats=2)
+    runner.run(config, tmp_path)
+    # cold: warm-up + 3 x 2; warm: warm-up + 2 (t = 0, no prime) + 2 x 2 x (prime + timed)
+    assert len(Oracle.calls) == 7 + 11 <= config.planned_solves() == 7 + 13
+
+
 def test_resume_skips_finished_rows(tmp_path):
     runner.run(cfg(), tmp_path)
     path = tmp_path / runner.CSV_NAME
