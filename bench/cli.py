@@ -171,13 +171,16 @@ def _cmd_check(args: argparse.Namespace) -> int:
     by_solver: dict[str, list] = {}
     for r in rows:
         by_solver.setdefault(r.solver, []).append(r)
-    print(f"{'solver':<24} {'agree':>7} {'max x error':>12} {'max error/bound':>16}")
+    # errors are over the answers a solver claims (found); documented misses are counted apart
+    print(f"{'solver':<24} {'agree':>7} {'known misses':>12} {'max x error':>12} "
+          f"{'max error/allowed':>18}")
     for name, rs in by_solver.items():
-        ratios = [r.x_error / r.bound for r in rs if r.feasible and r.bound > 0]
-        errs = [r.x_error for r in rs if r.feasible]
-        print(f"{name:<24} {sum(r.ok for r in rs):>3}/{len(rs):<3} "
-              f"{max(errs, default=float('nan')):>12.2e} "
-              f"{max(ratios, default=float('nan')):>16.2e}")
+        claimed = [r for r in rs if r.feasible and r.found]
+        misses = sum(r.ok and r.feasible and not r.found for r in rs)
+        ratios = [r.x_error / r.bound for r in claimed if r.bound > 0]
+        print(f"{name:<24} {sum(r.ok for r in rs):>3}/{len(rs):<3} {misses:>12} "
+              f"{max((r.x_error for r in claimed), default=float('nan')):>12.2e} "
+              f"{max(ratios, default=float('nan')):>18.2e}")
     for r in rows:
         if r.ok and r.feasible and not r.found:
             print(f"known miss: {r.solver} on {r.problem} (found=False): {r.reason}")
