@@ -9,8 +9,9 @@ same objects as in-process. When the worker dies (a segfault or abort in a backe
 SIGABRT) the solve becomes Result.failure("error", "worker died: signal SIGABRT") and the next
 solve starts a fresh worker. When it runs past its deadline (the per-solve time limit for each
 repeat, twice that with a priming solve, plus a grace for making the solver) the worker is
-killed and the solve is recorded as "time_limit"; in-process, an overrun can only be noticed
-after the solve returns.
+killed and the solve is recorded as "time_limit". Either way the solver itself is given the
+limit (SolveSpec.time_limit_s -> `Solver.time_limit_s`) and stops at it where its backend
+can; in-process, an overrun of one that cannot is noticed only after the solve returns.
 
 The worker is forked where the platform allows (Linux): it then inherits the solvers registered
 in the parent, test-only ones included, and starts in milliseconds. Elsewhere it is spawned and
@@ -40,12 +41,14 @@ WARMUP_DEADLINE_S = 60.0
 @dataclass(frozen=True)
 class SolveSpec:
     """Which solver a worker makes: registry name, preset, options; `mode` "warm" keeps one
-    instance across the calls of a job, "cold" makes a fresh one for every repeat."""
+    instance across the calls of a job, "cold" makes a fresh one for every repeat;
+    `time_limit_s` is handed to the solver (`solvers.make`), which stops itself at it."""
 
     name: str
     preset: str
     options: dict[str, Any] = field(default_factory=dict)
     mode: str = "cold"
+    time_limit_s: float | None = None
 
 
 def _serve(conn) -> None:
@@ -72,7 +75,8 @@ def _serve(conn) -> None:
 
 
 def _factory(spec: SolveSpec):
-    return lambda: solvers.make(spec.name, spec.preset, **spec.options)
+    return lambda: solvers.make(spec.name, spec.preset, time_limit_s=spec.time_limit_s,
+                                **spec.options)
 
 
 def _context() -> mp.context.BaseContext:

@@ -547,7 +547,8 @@ def _run_job(pset, spec: SetSpec, name: str, preset: str, mode: str, cfg: RunCon
     if all((p, name, preset, mode) in done for p in problems):
         return
     executor = executor or isolate.InProcess()
-    job = isolate.SolveSpec(name, preset, dict(cfg.solver_options.get(name, {})), mode)
+    job = isolate.SolveSpec(name, preset, dict(cfg.solver_options.get(name, {})), mode,
+                            cfg.time_limit_s)  # the solver stops itself where it can
     warmup = executor.solve(job, pset[0].qp, None, 1, cfg.time_limit_s, new=True,  # warm-up
                             deadline_s=max(isolate.WARMUP_DEADLINE_S, 10 * cfg.time_limit_s))
     repeats = 1 if warmup.wall and warmup.wall[0] > cfg.long_solve_s else cfg.repeats

@@ -78,8 +78,13 @@ def unavailable() -> dict[str, str]:
     return dict(_MISSING)
 
 
-def make(name: str, preset: str | Tolerance = "mid", **options: Any) -> Solver:
-    """Make the solver `name` at a tolerance preset; options go to the backend as given."""
+def make(name: str, preset: str | Tolerance = "mid", time_limit_s: float | None = None,
+         **options: Any) -> Solver:
+    """Make the solver `name` at a tolerance preset; options go to the backend as given.
+
+    `time_limit_s` (wall seconds per solve, None: none) is the harness's, not a backend
+    option: it is set on the made solver (`Solver.time_limit_s`), which passes it on natively.
+    """
     _load()
     get_preset(preset)  # a bad preset is reported before a bad name is looked for
     try:
@@ -88,4 +93,6 @@ def make(name: str, preset: str | Tolerance = "mid", **options: Any) -> Solver:
         raise ValueError(
             f"unknown solver {name!r}; available: {', '.join(_FACTORIES) or 'none'}."
         ) from None
-    return factory(preset=preset, **options)
+    solver = factory(preset=preset, **options)
+    solver.time_limit_s = time_limit_s
+    return solver

@@ -10,6 +10,7 @@ so y stacks the lambda_i (k n,) and z_box the mu_i (sum m_i,), z_box > 0 at an u
 from __future__ import annotations
 
 import functools
+import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Iterable
@@ -92,10 +93,34 @@ class Solver(ABC):
     """
 
     name: ClassVar[str] = "?"
+    _time_limit_s: float | None = None
 
     def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:
         self.tolerance = get_preset(preset)
         self.options: dict[str, Any] = dict(options)
+
+    @property
+    def time_limit_s(self) -> float | None:
+        """Wall seconds one `solve` may take (None: no limit), set by `solvers.make`.
+
+        A solve stopped by it returns status "time_limit", found False, with its last x where
+        the backend has one. Backends with a native limit get it as their own option; the
+        network checks the clock between chunks of steps (`solvers.dualnet`).
+        """
+        return self._time_limit_s
+
+    @time_limit_s.setter
+    def time_limit_s(self, seconds: float | None) -> None:
+        if seconds is not None and (isinstance(seconds, bool) or not isinstance(
+                seconds, (int, float)) or not (math.isfinite(seconds) and seconds > 0)):
+            raise ValueError(f"time_limit_s must be a positive finite number of seconds or "
+                             f"None, got {seconds!r}.")
+        self._time_limit_s = None if seconds is None else float(seconds)
+        self._time_limit_changed()
+
+    def _time_limit_changed(self) -> None:
+        """Hook for backends that bake the limit into cached workspaces (default: nothing)."""
+        return None
 
     @abstractmethod
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
@@ -207,6 +232,14 @@ def backend_settings(backend: str) -> tuple[str, ...] | None:
 
         return tuple(inspect.signature(quadprog.solve_qp).parameters)[5:]  # after G a C b meq
     return None
+
+
+def clock_status(status: str, seconds: float, limit: float | None) -> str:
+    """"time_limit" for an unfinished solve ("max_iter") that used up its time limit: OSQP
+    reports "solved inaccurate" and CVXPY "user_limit" when the clock stops them."""
+    if status == "max_iter" and limit is not None and seconds >= limit:
+        return "time_limit"
+    return status
 
 
 def warm_parts(warm: Result | None, qp: CoopQP) -> tuple[np.ndarray | None, ...]:

@@ -59,6 +59,12 @@ class ClarabelSolver(Solver):
     def versions(self) -> dict[str, str]:
         return {"clarabel": clarabel.__version__}
 
+    def _time_limit_changed(self) -> None:
+        """Clarabel's own `time_limit` (seconds); solver objects made with the old one go."""
+        if self.time_limit_s is not None:
+            self.settings.time_limit = self.time_limit_s
+        self._cache.clear()
+
     @guarded
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
         key = (qp.n, qp.ms)
@@ -81,7 +87,7 @@ class ClarabelSolver(Solver):
 def _result(qp: CoopQP, sol, build_time: float, solve_time: float) -> Result:
     status = _STATUS.get(sol.status, "error")
     x, z = np.array(sol.x), np.array(sol.z)
-    keep = status in ("optimal", "max_iter") and np.all(np.isfinite(x))
+    keep = status in ("optimal", "max_iter", "time_limit") and np.all(np.isfinite(x))
     kn, N = qp.k * qp.n, qp.size
     return Result(
         x=x if keep else None, found=status == "optimal", status=status,

@@ -27,6 +27,7 @@ from solvers.base import (
     backend_settings,
     backend_tolerance,
     check_options,
+    clock_status,
     guarded,
     warm_parts,
 )
@@ -40,6 +41,8 @@ _STATUS = {
     cp.UNBOUNDED: "infeasible",
     cp.UNBOUNDED_INACCURATE: "infeasible",
 }
+#: Backends whose CVXPY interface passes on a `time_limit` setting (seconds).
+_TIME_LIMIT_BACKENDS = ("CLARABEL", "OSQP")
 #: CVXPY's ProxQP interface passes on only these settings of the preset.
 _PROXQP_KEYS = ("eps_abs", "eps_rel")
 #: Every setting CVXPY's ProxQP interface reads (cvxpy/reductions/solvers/qp_solvers/proxqp_qpif).
@@ -105,6 +108,12 @@ class CVXPYSolver(Solver):
     def versions(self) -> dict[str, str]:
         return {"cvxpy": cp.__version__, "cvxpy_backend": self.backend}
 
+    def _time_limit_changed(self) -> None:
+        """The backend's own limit where CVXPY passes one on (CLARABEL, OSQP: `time_limit`);
+        CVXPY's ProxQP interface has none, so there the harness notices an overrun."""
+        if self.time_limit_s is not None and self.backend in _TIME_LIMIT_BACKENDS:
+            self.settings["time_limit"] = self.time_limit_s
+
     @guarded
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
         key = (qp.n, qp.ms)
@@ -127,7 +136,9 @@ class CVXPYSolver(Solver):
     def _result(self, compiled: _Compiled, build_time: float, solve_time: float) -> Result:
         prob = compiled.problem
         status = _STATUS.get(prob.status, "error")
-        keep = status in ("optimal", "max_iter") and all(v.value is not None for v in compiled.x)
+        status = clock_status(status, solve_time, self.settings.get("time_limit"))
+        keep = status in ("optimal", "max_iter", "time_limit") and \
+            all(v.value is not None for v in compiled.x)
         x = np.concatenate([v.value for v in compiled.x]) if keep else None
         y, z = compiled.duals() if keep else (None, None)
         stats = prob.solver_stats

@@ -33,6 +33,14 @@ duality gap of the team are all <= tol, the preset's test (k, the team size, is 
 constant every module knows, so the rule stays decentralised). A module also stops when a
 Farkas certificate proves its v_d unreachable inside the bounds (status "infeasible": lambda
 would grow without bound), or when its budget of network time runs out (status "max_iter").
+
+Time limit (`Solver.time_limit_s`, wall seconds for the whole team solve). numba's nopython
+code cannot read a clock, so with a limit a module runs its kernel in chunks of `_CHUNK` steps
+(a multiple of CERT_EVERY: same steps, same certificate checks, so the same trajectory as one
+call) and checks perf_counter between chunks; the numpy reference uses a short chunk. The
+ODE network stops by a terminal event once the clock is past the deadline. A module stopped
+so has status "time_limit", and keeps its last state (the team's x is its output). Without
+a limit the kernel is one call, as before.
 """
 
 from __future__ import annotations
@@ -172,6 +180,8 @@ class DualNet(Solver):
 
     name: ClassVar[str] = "dualnet"
     integrator: ClassVar[str] = "euler"
+    #: Steps per kernel call under a time limit: ~1-10 ms compiled at these sizes.
+    _CHUNK: ClassVar[int] = kernels.CERT_EVERY * 2048
     _OPTIONS: ClassVar[tuple[str, ...]] = ("eps", "step", "max_iter", "budget_time_eps", "tol")
 
     def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:
@@ -198,17 +208,29 @@ class DualNet(Solver):
         return kernels.rk4 if self.integrator == "rk4" else kernels.euler
 
     def _run_module(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                    lam: np.ndarray, gap_tol: float) -> ModuleRun:
-        """Integrate one module in place on lam; the budget caps the number of steps."""
+                    lam: np.ndarray, gap_tol: float, deadline: float | None) -> ModuleRun:
+        """Integrate one module in place on lam; the budget caps the number of steps, the
+        deadline (perf_counter seconds, None: none) the wall time, checked between chunks."""
         J = np.ascontiguousarray(J)
         alpha, max_iter = self.step or 0.0, self.max_iter  # alpha 0: the kernel's default
         if self.budget_time_eps is not None:
             alpha = alpha or default_step(J, self.integrator)
             max_iter = min(max_iter, max(1, int(self.budget_time_eps / alpha)))
         theta = np.empty(J.shape[1])
-        its, code, alpha = self._kernel()(J, v, lo, hi, lam, theta, self.tol, gap_tol, alpha,
-                                          max_iter)
-        return ModuleRun(theta, lam, _STATUS[code], its, its * alpha)
+        kernel = self._kernel()
+        if deadline is None:
+            its, code, alpha = kernel(J, v, lo, hi, lam, theta, self.tol, gap_tol, alpha,
+                                      max_iter)
+            return ModuleRun(theta, lam, _STATUS[code], its, its * alpha)
+        done = 0
+        while True:  # chunks end on a multiple of CERT_EVERY: the trajectory of one call
+            its, code, alpha = kernel(J, v, lo, hi, lam, theta, self.tol, gap_tol, alpha,
+                                      min(self._CHUNK, max_iter - done))
+            done += its
+            if code != kernels.MAX_ITER or done >= max_iter:
+                return ModuleRun(theta, lam, _STATUS[code], done, done * alpha)
+            if time.perf_counter() > deadline:
+                return ModuleRun(theta, lam, "time_limit", done, done * alpha)
 
     # --- a team ----------------------------------------------------------------------------
     def _initial_states(self, qp: CoopQP, warm: Result | None) -> list[np.ndarray]:
@@ -224,11 +246,12 @@ class DualNet(Solver):
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
         """k independent module runs (Remark 2); module wall times kept apart (decentralised)."""
         t0 = time.perf_counter()
+        deadline = None if self.time_limit_s is None else t0 + self.time_limit_s
         runs, times = [], []
         for J, lo, hi, lam in zip(qp.jacobians, qp.lower, qp.upper,
                                   self._initial_states(qp, warm), strict=True):
             t = time.perf_counter()
-            runs.append(self._run_module(J, qp.v_d, lo, hi, lam, self.tol / qp.k))
+            runs.append(self._run_module(J, qp.v_d, lo, hi, lam, self.tol / qp.k, deadline))
             times.append(time.perf_counter() - t)
         return self._result(qp, runs, times, time.perf_counter() - t0)
 
@@ -252,14 +275,19 @@ class DualNet(Solver):
         mu = np.concatenate([_box_multipliers(J, lo, hi, r.lam) for r, J, lo, hi in
                              zip(runs, qp.jacobians, qp.lower, qp.upper, strict=True)])
         found = all(s == "optimal" for s in statuses)
-        return Result(x=x, found=found, status="optimal" if found else "max_iter", y=lam,
-                      z_box=mu, iterations=iterations, solve_time=total, extras=extras)
+        status = "optimal" if found else "time_limit" if "time_limit" in statuses \
+            else "max_iter"
+        if status == "time_limit":
+            extras["reason"] = f"stopped at the {self.time_limit_s:g} s time limit"
+        return Result(x=x, found=found, status=status, y=lam, z_box=mu, iterations=iterations,
+                      solve_time=total, extras=extras)
 
 
 class DualNetNumpy(DualNet):
     """Forward Euler in numpy: the readable reference of the compiled kernel."""
 
     name: ClassVar[str] = "dualnet-numpy"
+    _CHUNK: ClassVar[int] = kernels.CERT_EVERY * 32  # ~10 ms of numpy steps
 
     def _kernel(self):
         return euler_numpy
@@ -299,7 +327,7 @@ class DualNetODE(DualNet):
             self.budget_time_eps = 1e5
 
     def _run_module(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                    lam: np.ndarray, gap_tol: float) -> ModuleRun:
+                    lam: np.ndarray, gap_tol: float, deadline: float | None) -> ModuleRun:
         def rhs(_tau: float, y: np.ndarray) -> np.ndarray:
             return module_field(J, v, lo, hi, y)[1]
 
@@ -315,7 +343,16 @@ class DualNetODE(DualNet):
         def infeasible(_tau: float, y: np.ndarray) -> float:
             return 1.0 if _certifies_infeasible(J, v, lo, hi, rhs(0.0, y)) else -1.0
 
-        converged.terminal = infeasible.terminal = True
+        overdue: list[float] = []  # the tau at which the clock was first seen past the deadline
+
+        def timeout(tau: float, _y: np.ndarray) -> float:
+            # -1 until the deadline passes, then tau - tau_seen: it crosses 0 at the step's
+            # end, so solve_ivp's root search stops there (a jump would have no root)
+            if not overdue and deadline is not None and time.perf_counter() > deadline:
+                overdue.append(tau)
+            return tau - overdue[0] if overdue else -1.0
+
+        converged.terminal = infeasible.terminal = timeout.terminal = True
         atol = 1e-3 * self.tol / max(float(np.linalg.norm(J, 2)) ** 2, 1e-12)
         if converged(0.0, lam) <= 0:  # events need a crossing: check the start by hand
             return self._finish(J, v, lo, hi, lam, "optimal", 0, 0.0, gap_tol)
@@ -323,9 +360,11 @@ class DualNetODE(DualNet):
             return self._finish(J, v, lo, hi, lam, "infeasible", 0, 0.0, gap_tol)
         kw = {"jac": jac} if self.method != "LSODA" else {}
         sol = solve_ivp(rhs, (0.0, self.budget_time_eps), lam, method=self.method,
-                        events=(converged, infeasible), rtol=self.rtol, atol=atol, **kw)
+                        events=(converged, infeasible, timeout), rtol=self.rtol, atol=atol, **kw)
         if sol.status == 1 and sol.t_events[1].size:
             status, tau, end = "infeasible", float(sol.t_events[1][0]), sol.y_events[1][0]
+        elif sol.status == 1 and sol.t_events[2].size:
+            status, tau, end = "time_limit", float(sol.t_events[2][0]), sol.y_events[2][0]
         elif sol.status == 1:
             status, tau, end = "optimal", float(sol.t_events[0][0]), sol.y_events[0][0]
         else:

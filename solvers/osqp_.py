@@ -23,6 +23,7 @@ from solvers.base import (
     backend_settings,
     backend_tolerance,
     check_options,
+    clock_status,
     constraint_matrix,
     guarded,
     warm_parts,
@@ -57,6 +58,12 @@ class OSQPSolver(Solver):
     def versions(self) -> dict[str, str]:
         return {"osqp": osqp.__version__}
 
+    def _time_limit_changed(self) -> None:
+        """OSQP's own `time_limit` (seconds; set-up included); workspaces are remade."""
+        if self.time_limit_s is not None:
+            self.settings["time_limit"] = self.time_limit_s
+        self._cache.clear()
+
     @guarded
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
         key = (qp.n, qp.ms)
@@ -78,11 +85,13 @@ class OSQPSolver(Solver):
                               else np.concatenate([y0, z0]))
         with Timer() as run:
             res = solver.solve(raise_error=False)
-        return self._result(qp, res, build.elapsed, run.elapsed)
+        return self._result(qp, res, build.elapsed, run.elapsed, self.time_limit_s)
 
     @staticmethod
-    def _result(qp: CoopQP, res, build_time: float, solve_time: float) -> Result:
+    def _result(qp: CoopQP, res, build_time: float, solve_time: float,
+                limit: float | None = None) -> Result:
         status = _STATUS.get(osqp.SolverStatus(res.info.status_val).name, "error")
+        status = clock_status(status, float(res.info.run_time), limit)
         # an unfinished iterate is kept for the metrics; an infeasibility certificate is not
         keep = status in ("optimal", "max_iter", "time_limit") and np.all(np.isfinite(res.x))
         kn = qp.k * qp.n

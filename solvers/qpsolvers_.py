@@ -41,6 +41,7 @@ from solvers.base import (
     backend_settings,
     backend_tolerance,
     check_options,
+    clock_status,
     guarded,
     warm_parts,
 )
@@ -50,6 +51,10 @@ _KEYWORDS = (("infeasib", "infeasible"), ("inconsistent", "infeasible"),
              ("iter", "max_iter"), ("time", "time_limit"))
 #: Defaults beyond the tolerance, so that `high` is reachable at all (as for native "osqp").
 _DEFAULTS: dict[str, dict[str, Any]] = {"osqp": {"max_iter": 100_000}}
+#: Each backend's own time-limit setting (seconds) where it has one (PIQP, ProxQP 0.8 and
+#: quadprog have none: there the harness notices an overrun after the solve).
+_TIME_LIMIT_KEYS = {"clarabel": "time_limit", "daqp": "time_limit", "highs": "time_limit",
+                    "osqp": "time_limit", "scs": "time_limit_secs"}
 #: Names qpsolvers itself takes for a backend, beyond the backend's own settings.
 _QPSOLVERS_KEYS: dict[str, tuple[str, ...]] = {"osqp": ("raise_error",), "piqp": ("backend",),
                                               "proxqp": ("backend",)}
@@ -125,6 +130,11 @@ class QpsolversSolver(Solver):
             backend_version = "unknown"
         return {"qpsolvers": qpsolvers.__version__, self.backend: backend_version}
 
+    def _time_limit_changed(self) -> None:
+        key = _TIME_LIMIT_KEYS.get(self.backend)
+        if key is not None and self.time_limit_s is not None:
+            self.settings[key] = self.time_limit_s
+
     @guarded
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
         with Timer() as build:
@@ -135,8 +145,8 @@ class QpsolversSolver(Solver):
             sol = qpsolvers.solve_problem(problem, solver=self.backend, initvals=x0,
                                           **self.settings)
         text = _status_text(sol, caught)
-        status = _status(sol, text)
-        keep = sol.x is not None and status in ("optimal", "max_iter") \
+        status = clock_status(_status(sol, text), float(sol.solve_time or 0.0), self.time_limit_s)
+        keep = sol.x is not None and status in ("optimal", "max_iter", "time_limit") \
             and np.all(np.isfinite(sol.x))
         return Result(
             x=np.asarray(sol.x, dtype=float) if keep else None, found=status == "optimal",
