@@ -218,14 +218,23 @@ def scaling_table(df: pd.DataFrame, vary: str, fixed: str, metric: str = "solve_
     return out, value
 
 
+#: What a status means when the solver gave no reason of its own.
+_STATUS_REASONS = {
+    "optimal": "claims optimal, residuals above tolerance",
+    "max_iter": "iteration budget spent short of the tolerance",
+    "time_limit": "stopped at the time limit",
+    "infeasible": "reports infeasible",
+    "error": "backend error",
+}
+
+
 def failures_table(df: pd.DataFrame) -> pd.DataFrame:
     """Unsuccessful solves per solver, preset, status and reason."""
     bad = df[~df["success"]].copy()
     if bad.empty:
         return pd.DataFrame()
     bad["reason"] = bad["reason"].fillna("") if "reason" in bad.columns else ""
-    bad.loc[bad["reason"] == "", "reason"] = bad["status"].map(
-        lambda s: "residuals above tolerance" if s == "optimal" else "")
+    bad.loc[bad["reason"] == "", "reason"] = bad["status"].map(_STATUS_REASONS).fillna("")
     table = (bad.groupby(["solver", "settings", "status", "reason"]).size()
              .rename("count").reset_index().set_index("solver"))
     return table

@@ -345,7 +345,7 @@ def timed_solve(solver: Solver | Callable[[], Solver], qp: CoopQP, warm: Result 
         build.append(float(result.build_time))
         solve.append(float(result.solve_time))
         if elapsed > time_limit_s:
-            reason = f"ran {elapsed:.3g} s, past the {time_limit_s:g} s limit"
+            reason = f"ran past the {time_limit_s:g} s limit"  # no timing: reasons group
             result = replace(result, found=False, status="time_limit",
                              extras={**result.extras, "reason": reason})
             break

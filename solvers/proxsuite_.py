@@ -136,12 +136,13 @@ class ProxSuiteSolver(Solver):
     def versions(self) -> dict[str, str]:
         return {"proxsuite": proxsuite.__version__}
 
-    def _workspace(self, qp: CoopQP, key: tuple) -> tuple[_Workspace, float]:
+    def _workspace(self, qp: CoopQP, key: tuple,
+                   settings: dict[str, Any] | None = None) -> tuple[_Workspace, float]:
         """The cached workspace for `key`, or a new one with its init time."""
         if key in self._cache:
             return self._cache[key], 0.0
         with Timer() as t:
-            self._cache[key] = _Workspace(qp, self.settings, self.resume)
+            self._cache[key] = _Workspace(qp, settings or self.settings, self.resume)
         return self._cache[key], t.elapsed
 
     @guarded
@@ -164,8 +165,12 @@ class ProxSuiteModulesSolver(ProxSuiteSolver):
         own = self.resume and _same_answer(warm, self._last)
         x0, y0, z0 = warm_parts(warm, qp)
         parts = []
+        # The team's duality gap is the sum of the modules' gaps, so each module checks its
+        # own against eps/k: the team then meets the preset, as the network's modules do.
+        settings = {**self.settings, "eps_duality_gap_abs":
+                    self.settings.get("eps_duality_gap_abs", self.tolerance.eps_abs) / qp.k}
         for i, sub in enumerate(qp.modules()):
-            ws, init_time = self._workspace(sub, (i, sub.n, sub.ms))
+            ws, init_time = self._workspace(sub, (i, sub.n, sub.ms, qp.k), settings)
             rows, cols = slice(i * qp.n, (i + 1) * qp.n), qp.slices[i]
             sub_warm = ws.last if own else None if x0 is None else Result(
                 x0[cols], True, "optimal", None if y0 is None else y0[rows],

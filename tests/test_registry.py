@@ -182,3 +182,14 @@ def test_pinv_says_when_clipping_breaks_the_task():
     clipped = solver.solve(_qp(scale=3.0))
     assert clipped.extras["clipped"] and not clipped.found
     assert clipped.extras["equality_residual"] > 1e-6
+
+
+@pytest.mark.parametrize("preset", ["mid", "high"])
+def test_decentralised_proxsuite_meets_the_team_duality_gap(preset):
+    # the team's gap is the sum of the k modules' gaps: each module must check eps/k
+    from bench.metrics import evaluate
+
+    qp = _qp(scale=1.5, seed=2, ms=(6,) * 32)  # feasible, 4 bounds active
+    result = solvers.make("proxsuite-modules", preset).solve(qp)
+    m = evaluate(qp, result, None, preset)
+    assert result.found and m.duality_gap <= solvers.get_preset(preset).eps_abs
