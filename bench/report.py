@@ -242,7 +242,7 @@ def failures_table(df: pd.DataFrame) -> pd.DataFrame:
 
 # --- plots ------------------------------------------------------------------------------------
 def _plot_sweep(df: pd.DataFrame, vary: str, fixed: str, preset: str, path: Path) -> bool:
-    """Median solve time vs `vary`, one line per solver, cold and warm side by side, log axes."""
+    """Median runtime per call vs `vary`, one line per solver, cold and warm side by side, log axes."""
     rows, value = _sweep_rows(df[df["settings"] == preset], vary, fixed)
     if vary == "m":  # heterogeneous teams have no single m to place on an axis
         rows = rows[rows["m"].astype(str).str.fullmatch(r"\d+")]
@@ -254,7 +254,7 @@ def _plot_sweep(df: pd.DataFrame, vary: str, fixed: str, preset: str, path: Path
     for ax, mode in zip(axes[0], modes, strict=True):
         sub = rows[rows["mode"] == mode].assign(x=lambda d: d[vary].astype(float))
         for solver, g in sub.groupby("solver"):
-            med = g.groupby("x")["solve_time"].median().sort_index() * 1e3
+            med = g.groupby("x")["runtime"].median().sort_index() * 1e3
             failed = ~g.groupby("x")["success"].all().reindex(med.index)
             (line,) = ax.plot(med.index, med.values, marker="o", label=solver)
             ax.plot(med.index[failed], med.values[failed], ls="none", marker="x", ms=10,
@@ -265,9 +265,9 @@ def _plot_sweep(df: pd.DataFrame, vary: str, fixed: str, preset: str, path: Path
         _plain_log_ticks(ax.xaxis, sorted(sub["x"].unique()))
         _plain_log_ticks(ax.yaxis)
         ax.grid(True, which="both", alpha=0.3)
-    axes[0][0].set_ylabel("median solve time [ms]")
+    axes[0][0].set_ylabel("median runtime per call (build + solve) [ms]")
     axes[0][-1].legend(fontsize="small", loc="best")
-    fig.suptitle(f"Solve time vs {_AXIS[vary]}")
+    fig.suptitle(f"Runtime per call vs {_AXIS[vary]}")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -395,8 +395,10 @@ def _scaling_sections(df: pd.DataFrame, preset: str) -> list[str]:
     out = [f"## Scaling at preset `{preset}`\n",
            "Medians over the problems of each cell; † marks a cell with an unsuccessful "
            "solve.\n"]
-    specs = [("k", "m", "solve_time", None, "solve time"),
-             ("m", "k", "solve_time", None, "solve time")]
+    # runtime: the wall time of one solve call (build + solve), what a controller pays; the
+    # backends' own build_time and solve_time are in the CSV
+    specs = [("k", "m", "runtime", None, "runtime per call"),
+             ("m", "k", "runtime", None, "runtime per call")]
     if network:
         specs += [("k", "m", "latency", network, "network latency (slowest module)"),
                   ("k", "m", "time_eps", network, "network time_eps (time / eps)")]
@@ -447,7 +449,7 @@ def _plots(df: pd.DataFrame, folder: Path, scaling_preset: str) -> str:
     for vary, fixed in (("k", "m"), ("m", "k")):
         name = f"time_vs_{vary}.png"
         if _plot_sweep(df, vary, fixed, scaling_preset, folder / name):
-            lines.append(f"![Median solve time vs {vary}]({name})\n")
+            lines.append(f"![Median runtime per call vs {vary}]({name})\n")
     for preset in _presets(df):
         name = f"profile_{preset}.png"
         if _plot_profile(df, preset, folder / name):

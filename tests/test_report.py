@@ -70,8 +70,8 @@ def test_report_has_titled_tables_and_plots(report: tuple[Path, str]) -> None:
     results_dir, text = report
     for title in ("Success rate (%) at preset low", "Success rate (%) at preset mid",
                   "Shifted geometric means at preset mid, warm start (best = 1.0)",
-                  "Median solve time [ms] vs k at m = 6, cold start",
-                  "Median solve time [ms] vs m at k = 2, warm start",
+                  "Median runtime per call [ms] vs k at m = 6, cold start",
+                  "Median runtime per call [ms] vs m at k = 2, warm start",
                   "Median network latency (slowest module) [ms] vs k",
                   "Unsuccessful solves per solver", "Library and backend versions"):
         assert f"**{title}" in text, title
