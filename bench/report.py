@@ -17,6 +17,7 @@ import json
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -241,8 +242,24 @@ def failures_table(df: pd.DataFrame) -> pd.DataFrame:
 
 
 # --- plots ------------------------------------------------------------------------------------
+def _line_styles(solvers: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """One look per solver in every plot of a report: 18 solvers outrun a 10-colour cycle, so
+    colours come from tab20 in name order, the qpsolvers path is dashed, and the network (the
+    subject of the benchmark) is drawn thick."""
+    cmap = plt.get_cmap("tab20")
+    styles = {}
+    for i, name in enumerate(sorted(set(solvers))):
+        style: dict[str, Any] = {"color": cmap(i % 20), "ls": "--" if ":" in name else "-"}
+        if name.startswith(NETWORK_PREFIX):
+            style["lw"] = 2.6
+        styles[name] = style
+    return styles
+
+
 def _plot_sweep(df: pd.DataFrame, vary: str, fixed: str, preset: str, path: Path) -> bool:
-    """Median runtime per call vs `vary`, one line per solver, cold and warm side by side, log axes."""
+    """Median runtime per call vs `vary`, one line per solver, cold and warm side by side,
+    log axes."""
+    styles = _line_styles(df["solver"])
     rows, value = _sweep_rows(df[df["settings"] == preset], vary, fixed)
     if vary == "m":  # heterogeneous teams have no single m to place on an axis
         rows = rows[rows["m"].astype(str).str.fullmatch(r"\d+")]
@@ -256,7 +273,8 @@ def _plot_sweep(df: pd.DataFrame, vary: str, fixed: str, preset: str, path: Path
         for solver, g in sub.groupby("solver"):
             med = g.groupby("x")["runtime"].median().sort_index() * 1e3
             failed = ~g.groupby("x")["success"].all().reindex(med.index)
-            (line,) = ax.plot(med.index, med.values, marker="o", label=solver)
+            (line,) = ax.plot(med.index, med.values, marker="o", label=solver,
+                              **styles[solver])
             ax.plot(med.index[failed], med.values[failed], ls="none", marker="x", ms=10,
                     color=line.get_color())
         ax.plot([], [], ls="none", marker="x", color="gray", label="× = a failed solve there")
@@ -266,10 +284,10 @@ def _plot_sweep(df: pd.DataFrame, vary: str, fixed: str, preset: str, path: Path
         _plain_log_ticks(ax.yaxis)
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("median runtime per call (build + solve) [ms]")
-    axes[0][-1].legend(fontsize="small", loc="best")
+    axes[0][-1].legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.suptitle(f"Runtime per call vs {_AXIS[vary]}")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return True
 
@@ -303,6 +321,7 @@ def performance_profile(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], np.nda
 
 
 def _plot_profile(df: pd.DataFrame, preset: str, path: Path) -> bool:
+    styles = _line_styles(df["solver"])
     sub = df[df["settings"] == preset]
     if sub.empty:
         return False
@@ -312,16 +331,16 @@ def _plot_profile(df: pd.DataFrame, preset: str, path: Path) -> bool:
     for ax, mode in zip(axes[0], modes, strict=True):
         profile, taus = performance_profile(sub[sub["mode"] == mode])
         for solver, frac in profile.items():
-            ax.step(taus, frac, where="post", label=solver)
+            ax.step(taus, frac, where="post", label=solver, **styles[solver])
         ax.set(xscale="log", ylim=(-0.02, 1.02), title=f"{mode} start, preset {preset}",
                xlabel="runtime ratio to the fastest successful solver, tau")
         _plain_log_ticks(ax.xaxis)
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("fraction of problems solved within tau")
-    axes[0][-1].legend(fontsize="small", loc="lower right")
+    axes[0][-1].legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.suptitle("Performance profile (Dolan-Moré), runtime")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return True
 
