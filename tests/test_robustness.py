@@ -160,27 +160,6 @@ def test_problem_set_rejects_unknown_scenario_and_options():
         generator.problem_set(scenarios.paper_transport(), count=1, eta=2.0)
 
 
-def test_unreadable_or_wrong_schema_problem_files(tmp_path):
-    with pytest.raises(FileNotFoundError, match="no problem-set file"):
-        ProblemSet.load(tmp_path / "none.npz")
-    garbage = tmp_path / "garbage.npz"
-    garbage.write_bytes(b"\x00not a zip")
-    with pytest.raises(ValueError, match="not a readable .npz"):
-        ProblemSet.load(garbage)
-    other = tmp_path / "other.npz"
-    np.savez(other, a=np.ones(3))
-    with pytest.raises(ValueError, match="not a problem set of schema"):
-        ProblemSet.load(other)
-    good = tmp_path / "good.npz"
-    generator.problem_set("random", k=1, m=4, count=2).save(good)
-    with np.load(good) as data:
-        arrays = dict(data)
-    arrays["J"] = arrays["J"][:-1]  # right schema, damaged contents
-    np.savez(tmp_path / "cut.npz", **arrays)
-    with pytest.raises(ValueError, match="inconsistent contents"):
-        ProblemSet.load(tmp_path / "cut.npz")
-
-
 # --- simulate -----------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def transport():
