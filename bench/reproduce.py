@@ -103,12 +103,9 @@ def plan(solvers: Sequence[str], periods: Sequence[float] = PERIODS_S,
          quick: bool = False) -> list[Run]:
     """The closed-loop runs of the table: continuous network (without and with feedback) and
     every solver at every period, on both tasks."""
-    from solvers import available
+    from solvers import check_names
 
-    unknown = sorted(set(solvers) - set(available()))
-    if unknown:
-        raise ValueError(f"unknown solver(s) {', '.join(unknown)}; available: "
-                         f"{', '.join(available())}.")
+    check_names(solvers)
     short = QUICK_HORIZON_S if quick else None
     runs = []
     for task in TASKS:

@@ -69,8 +69,6 @@ HARD_TASKS = ("singular",)
 K_SWEEP = (1, 2, 4, 8, 16, 32, 64)
 M_SWEEP = (4, 6, 7, 10, 15, 20, 30)
 SWEEP_M, SWEEP_K = 6, 2  # the k sweep runs at m = 6, the m sweep at k = 2
-#: Solvers that exist for the harness and tests, never part of a default grid.
-HARNESS_ONLY = frozenset({"null"})  # registered harness-only in solvers/null.py
 #: Reference solvers skipped by default (their rows would compare the reference with itself).
 REFERENCE = frozenset({"exact"})
 
@@ -160,14 +158,8 @@ class RunConfig:
 
     def solver_names(self) -> list[str]:
         if self.solvers is not None:
-            names = list(self.solvers)
-            known = solvers.available(include_harness=True)
-            bad = [n for n in names if n not in known]
-            if bad:
-                raise ValueError(f"unknown solver(s) {', '.join(bad)}; available: "
-                                 f"{', '.join(known)}.")
-            return names
-        return [n for n in solvers.available() if n not in HARNESS_ONLY | REFERENCE]
+            return solvers.check_names(self.solvers, include_harness=True)
+        return [n for n in solvers.available() if n not in REFERENCE]
 
     def planned_solves(self) -> int:
         """Most solver calls the run will make (warm-up and warm mode's priming solves
@@ -731,8 +723,6 @@ def check_agreement(names: Sequence[str] | None = None, preset: str = "high",
         from bench.generator import agreement_set
 
         pset = agreement_set()
-    cfg = RunConfig(solvers=tuple(names) if names is not None else None)
-    chosen = cfg.solver_names() if names is not None else [
-        n for n in solvers.available() if n not in HARNESS_ONLY]
+    chosen = solvers.available() if names is None else solvers.check_names(names, True)
     with threadpool_limits(1):
         return [agreement(name, item, preset) for name in chosen for item in pset]

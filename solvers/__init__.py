@@ -8,13 +8,13 @@ in `_MODULES`.
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from solvers.base import PRESETS, Result, Solver, Tolerance, get_preset
 
-__all__ = ["PRESETS", "Result", "Solver", "Tolerance", "available", "get_preset", "make",
-           "register", "unavailable"]
+__all__ = ["PRESETS", "Result", "Solver", "Tolerance", "available", "check_names", "get_preset",
+           "make", "register", "unavailable"]
 
 #: Modules whose import registers solvers (each calls `register` at import time).
 _MODULES = (
@@ -72,6 +72,17 @@ def available(include_harness: bool = False) -> list[str]:
     return [n for n in _FACTORIES if include_harness or n not in _HARNESS_ONLY]
 
 
+def check_names(names: Sequence[str], include_harness: bool = False) -> list[str]:
+    """`names` as a list, or a ValueError naming every unknown one and the available ones
+    (harness-only solvers are accepted with `include_harness` but never listed)."""
+    known = available(include_harness)
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ValueError(f"unknown solver(s) {', '.join(unknown)}; available: "
+                         f"{', '.join(available()) or 'none'}.")
+    return list(names)
+
+
 def unavailable() -> dict[str, str]:
     """Backends that could not be imported, with the reason."""
     _load()
@@ -91,7 +102,7 @@ def make(name: str, preset: str | Tolerance = "mid", time_limit_s: float | None 
         factory = _FACTORIES[name]
     except KeyError:
         raise ValueError(
-            f"unknown solver {name!r}; available: {', '.join(_FACTORIES) or 'none'}."
+            f"unknown solver {name!r}; available: {', '.join(available()) or 'none'}."
         ) from None
     solver = factory(preset=preset, **options)
     solver.time_limit_s = time_limit_s

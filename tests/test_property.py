@@ -19,7 +19,7 @@ from solvers.base import STATUSES, Result
 from solvers.exact import exact_solve
 
 PRESET = "mid"
-NAMES = [n for n in solvers.available() if n not in runner.HARNESS_ONLY | {"exact"}]
+NAMES = [n for n in solvers.available() if n != "exact"]
 #: Baselines that do not claim to solve (5) with active bounds: checked for honesty only.
 HONESTY_ONLY = runner.BASELINES
 

@@ -320,7 +320,7 @@ def hard_run(hard_set, tmp_path_factory):
     out = tmp_path_factory.mktemp("hard")
     mp = pytest.MonkeyPatch()
     mp.setattr(runner, "build_set", lambda spec, cfg: hard_set)
-    names = tuple(n for n in solvers.available() if n not in runner.HARNESS_ONLY)
+    names = tuple(solvers.available())
     cfg = runner.RunConfig(scenarios=("transport",), solvers=names, presets=("mid",),
                            modes=("cold",), count=len(hard_set), repeats=1, time_limit_s=30.0)
     with warnings.catch_warnings():
