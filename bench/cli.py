@@ -57,13 +57,15 @@ def str_list(text: str) -> list[str]:
 
 
 # --- run, check (engineer E) ------------------------------------------------------------------
+def joints(text: str) -> int | tuple[int, ...]:
+    """argparse type: joints per arm, `6`, or `4-6-7` for a mixed team."""
+    ms = tuple(positive_int(p) for p in text.split("-"))
+    return ms[0] if len(ms) == 1 else ms
+
+
 def _m_list(text: str) -> list[int | tuple[int, ...]]:
     """argparse type: comma-separated joints per arm, each `6` or a mixed team `4-6-7`."""
-    out: list[int | tuple[int, ...]] = []
-    for part in str_list(text):
-        ms = tuple(positive_int(p) for p in part.split("-"))
-        out.append(ms[0] if len(ms) == 1 else ms)
-    return out
+    return [joints(part) for part in str_list(text)]
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
@@ -208,12 +210,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _m_spec(text: str) -> int | list[int]:
+def _m_spec(text: str) -> int | tuple[int, ...]:
     """argparse type: joints per arm, `6` or a heterogeneous team `4-6-7` (or `4,6,7`)."""
-    parts = [positive_int(p) for p in text.replace(",", "-").split("-") if p.strip()]
-    if not parts:
-        raise argparse.ArgumentTypeError(f"expected joints per arm like 6 or 4-6-7, got {text!r}")
-    return parts[0] if len(parts) == 1 else parts
+    return joints(text.replace(",", "-"))
 
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
@@ -254,8 +253,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
         cfg = runner.RunConfig(**{key: given[key] for key in ("count", "period_s", "seed")
                                   if key in given})
-        m = tuple(args.m) if isinstance(args.m, list) else args.m
-        pset = runner.build_set(runner.SetSpec(args.scenario, args.k, m), cfg)
+        pset = runner.build_set(runner.SetSpec(args.scenario, args.k, args.m), cfg)
     meta = {"scenario": pset.scenario, "period_s": pset.period_s, **pset.meta}
     done = export_problem_set(pset, args.out, module_name=args.module, meta=meta,
                               time_limit_s=args.time_limit_s)
@@ -289,12 +287,6 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
 
 
 # --- problems (engineer B) ------------------------------------------------------------------
-def _joints(text: str) -> int | tuple[int, ...]:
-    """argparse type: joints per arm, `6`, or `4-6-7` for a mixed team."""
-    ms = tuple(positive_int(p) for p in text.split("-"))
-    return ms[0] if len(ms) == 1 else ms
-
-
 def _add_problems(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("problems", help="generate problem sets of QP (5) and print summaries",
                        description="Print a summary of the QPs a scenario produces along its "
@@ -310,7 +302,7 @@ def _add_problems(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--paper-bounds", action="store_true",
                    help="with --grid: the grid's sets at the paper's eta = 1 rad/s")
     p.add_argument("--k", type=positive_int, help="arms of the random team (default 4)")
-    p.add_argument("--m", type=_joints, help="joints per arm of the random team, 6 or 4-6-7")
+    p.add_argument("--m", type=joints, help="joints per arm of the random team, 6 or 4-6-7")
     p.add_argument("--period", type=positive_float, help="control period, s (default 0.05; "
                    "0.01 with --eta/--speed-scale)")
     p.add_argument("--count", type=positive_int, help="problems per set (default 100; 21 for "
