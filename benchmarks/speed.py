@@ -3,7 +3,9 @@
 Prints, asserts nothing. Measured in one run, BLAS at one thread, gc off in timed loops:
 
 - the compiled Euler kernel (`solvers._dualnet_kernels.euler`, the fast path), cold (lambda = 0)
-  to 1e-9 and warm (lambda of the previous period) along the whole trajectory;
+  to 1e-9 and warm along the whole trajectory, from the previous period's lambda ("previous")
+  and from the guarded linear prediction 2 lambda_k - lambda_{k-1}
+  (`kernels.euler_extrapolated`, "extrapolate");
 - the full `Solver.solve` path of "dualnet" on the same module QPs (CoopQP with k = 1);
 - every other registered QP solver at preset "high", cold and warm, on a window of
   consecutive periods, and the ratio of the fastest (native API, and through qpsolvers) to the
@@ -33,6 +35,7 @@ from solvers import _dualnet_kernels as kernels
 
 TOL = 1e-9
 SKIP = ("dualnet", "exact", "pinv")  # the network itself and the non-QP baselines
+KERNEL_MODES = {"cold": ("cold",), "warm": ("previous", "extrapolate")}  # per solver mode
 
 
 def roll_out(period_s: float, arm: int) -> list[CoopQP]:
@@ -64,24 +67,35 @@ def timer_cost() -> float:
     return float(np.median(ts))
 
 
-def kernel_times(qps: list[CoopQP], warm: bool, repeats: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-call seconds and iterations of the compiled kernel over `qps`, `repeats` times."""
+def kernel_times(qps: list[CoopQP], mode: str, repeats: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-call seconds and iterations of the compiled kernel over `qps`, `repeats` times.
+
+    mode: "cold" (lambda = 0), "previous" (the last period's lambda) or "extrapolate"
+    (`kernels.euler_extrapolated`: 2 lambda_k - lambda_{k-1}, guarded, in the same call).
+    """
     arrays = [(np.ascontiguousarray(p.jacobians[0]), np.array(p.v_d), np.array(p.lower[0]),
                np.array(p.upper[0])) for p in qps]
     theta = np.empty(arrays[0][0].shape[1])
     start = np.zeros(3)
     kernels.euler(*arrays[0], start, theta, TOL, TOL, 0.0, 10**6)  # converged at period 0
+    kernels.euler_extrapolated(*arrays[0], start.copy(), start.copy(), theta, TOL, TOL, 0.0,
+                               10**6)  # compiled before timing
     times, iters = [], []
-    euler, perf = kernels.euler, time.perf_counter
+    euler, extra, perf = kernels.euler, kernels.euler_extrapolated, time.perf_counter
     for _ in range(repeats):
-        lam = start.copy()
+        lam, prev = start.copy(), start.copy()
         t_run, i_run = np.empty(len(arrays)), np.empty(len(arrays), dtype=int)
         for k, (J, v, lo, hi) in enumerate(arrays):
-            if not warm:
+            if mode == "cold":
                 lam[:] = 0.0
-            t0 = perf()
-            its, code, _ = euler(J, v, lo, hi, lam, theta, TOL, TOL, 0.0, 10**6)  # k = 1
-            t_run[k] = perf() - t0
+            if mode == "extrapolate":
+                t0 = perf()
+                its, code, _ = extra(J, v, lo, hi, lam, prev, theta, TOL, TOL, 0.0, 10**6)
+                t_run[k] = perf() - t0
+            else:
+                t0 = perf()
+                its, code, _ = euler(J, v, lo, hi, lam, theta, TOL, TOL, 0.0, 10**6)  # k = 1
+                t_run[k] = perf() - t0
             i_run[k] = its if code == kernels.OPTIMAL else -1
         times.append(t_run)
         iters.append(i_run)
@@ -145,9 +159,9 @@ def main() -> None:
 def run_all(qps: list[CoopQP], window: list[CoopQP], names: list[str], repeats: int) -> list:
     lines = []
     kernel = {}
-    for mode in ("cold", "warm"):
-        ts, its = kernel_times(qps, mode == "warm", repeats)
-        wt, _ = kernel_times(window, mode == "warm", repeats)
+    for mode in ("cold", "previous", "extrapolate"):
+        ts, its = kernel_times(qps, mode, repeats)
+        wt, _ = kernel_times(window, mode, repeats)
         kernel[mode] = float(np.median(wt))
         ok = its[its >= 0]
         lines.append(f"dualnet kernel {mode}: {stats(ts)}   iterations median {np.median(ok):.0f}"
@@ -182,8 +196,9 @@ def ratios(results: dict, kernel: dict) -> list[str]:
                 lines.append(f"{mode} {group}: no QP solver solved every problem of the window")
                 continue
             best = min(cands, key=cands.get)
-            line = (f"{mode} fastest {group} QP solver {best}: {cands[best] * 1e6:.2f} us = "
-                    f"{cands[best] / kernel[mode]:.1f} x the dualnet kernel")
+            line = f"{mode} fastest {group} QP solver {best}: {cands[best] * 1e6:.2f} us = " + \
+                ", ".join(f"{cands[best] / kernel[k]:.1f} x the dualnet kernel {k}"
+                          for k in KERNEL_MODES[mode])
             if net is not None:
                 line += f", {cands[best] / float(np.median(net['times'])):.1f} x dualnet.solve"
             lines.append(line)

@@ -11,6 +11,12 @@ its derivation from the duality gap are in `solvers.dualnet`). Plain loops,
 fastmath off, so the results match the numpy reference in `solvers.dualnet` to rounding.
 Every check of the Farkas certificate of infeasibility costs about one step, so it runs
 every `CERT_EVERY` steps only.
+
+Warm start along a trajectory: `extrapolate` turns the previous period's state lambda_k and the
+one before, lambda_{k-1}, into the start 2 lambda_k - lambda_{k-1} (the linear predictor of the
+moving optimum: start error O(T_s^2) instead of O(T_s) on smooth parts of the path), guarded by
+one extra field evaluation: the plain start lambda_k is kept unless the predicted one has the
+smaller residual |r|_inf. `euler_extrapolated` is the guard and the Euler run in one call.
 """
 
 from __future__ import annotations
@@ -249,3 +255,48 @@ def rk4(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter):
         for i in range(n):
             lam[i] += alpha / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
         it += 1
+
+
+@njit(cache=True)
+def extrapolate(J, v, lo, hi, lam, lam_prev, theta):
+    """Warm start: lam <- 2 lam - lam_prev if its |r|_inf is smaller, lam_prev <- old lam.
+
+    In place; theta is scratch. Returns True when the predicted start was taken.
+    """
+    n = J.shape[0]
+    r = np.empty(n)
+    plain = field(J, v, lo, hi, lam, theta, r)
+    guess = np.empty(n)
+    for i in range(n):
+        guess[i] = 2.0 * lam[i] - lam_prev[i]
+    taken = field(J, v, lo, hi, guess, theta, r) < plain
+    for i in range(n):
+        lam_prev[i] = lam[i]
+        if taken:
+            lam[i] = guess[i]
+    return taken
+
+
+@njit(cache=True)
+def euler_extrapolated(J, v, lo, hi, lam, lam_prev, theta, tol, gap_tol, alpha, max_iter):
+    """`extrapolate` then `euler` in one call (the real-time fast path): same arguments as
+    `euler` plus lam_prev, the state of the period before, which becomes lam's entry value."""
+    if J.shape[0] == 3:
+        _extrapolate3(J, v, lo, hi, lam, lam_prev, theta)
+    else:
+        extrapolate(J, v, lo, hi, lam, lam_prev, theta)
+    return euler(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter)
+
+
+@njit(cache=True)
+def _extrapolate3(J, v, lo, hi, lam, lam_prev, theta):
+    """`extrapolate` for n = 3 in registers (no scratch arrays: ~0.1 us less per call)."""
+    l0, l1, l2 = lam[0], lam[1], lam[2]
+    g0, g1, g2 = 2.0 * l0 - lam_prev[0], 2.0 * l1 - lam_prev[1], 2.0 * l2 - lam_prev[2]
+    r0, r1, r2 = _field3_scalar(J, v, lo, hi, l0, l1, l2, theta)
+    s0, s1, s2 = _field3_scalar(J, v, lo, hi, g0, g1, g2, theta)
+    lam_prev[0], lam_prev[1], lam_prev[2] = l0, l1, l2
+    taken = max(abs(s0), abs(s1), abs(s2)) < max(abs(r0), abs(r1), abs(r2))
+    if taken:
+        lam[0], lam[1], lam[2] = g0, g1, g2
+    return taken

@@ -34,6 +34,16 @@ constant every module knows, so the rule stays decentralised). A module also sto
 Farkas certificate proves its v_d unreachable inside the bounds (status "infeasible": lambda
 would grow without bound), or when its budget of network time runs out (status "max_iter").
 
+Warm start (option warm_mode). Each period's run starts from an initial state; only that
+state changes, the network is eq. (14) throughout. "previous" starts from the last period's
+lambda_k (warm.y): the QP moves by O(T_s) per period, so the start error is O(T_s).
+"extrapolate" (the default) starts from the linear prediction 2 lambda_k - lambda_{k-1} of the
+moving optimum (start error O(T_s^2) on smooth parts of the path; the Result keeps
+lambda_{k-1} as extras["y_prev"]), guarded by one extra field evaluation: a module keeps
+lambda_k when the prediction's residual |J_i theta_dot_i - v_d|_inf is not smaller (at a
+corner of the path, where v_d jumps). Along the square of 5.1 at 1 ms it cuts the median warm
+run from 16 Euler steps to 2 (benchmarks/speed.py).
+
 Time limit (`Solver.time_limit_s`, wall seconds for the whole team solve). numba's nopython
 code cannot read a clock, so with a limit a module runs its kernel in chunks of `_CHUNK` steps
 (a multiple of CERT_EVERY: same steps, same certificate checks, so the same trajectory as one
@@ -59,7 +69,7 @@ from solvers import register
 from solvers.base import Result, Solver, Tolerance, check_options
 
 __all__ = ["DualNet", "DualNetNumpy", "DualNetODE", "DualNetRK4", "ModuleRun", "default_step",
-           "g", "module_field", "solve_arrays"]
+           "euler_numpy", "extrapolate_numpy", "g", "module_field", "solve_arrays"]
 
 _STATUS = {kernels.OPTIMAL: "optimal", kernels.INFEASIBLE: "infeasible",
            kernels.MAX_ITER: "max_iter"}
@@ -102,6 +112,19 @@ def _box_multipliers(J: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     """mu = -g(-J^T lambda) - J^T lambda (eq. 9), as s - g(s): exactly 0 on free joints."""
     s = -(J.T @ lam)
     return s - g(s, lo, hi)
+
+
+def extrapolate_numpy(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      lam: np.ndarray, lam_prev: np.ndarray) -> bool:
+    """Readable twin of `kernels.extrapolate`: lam <- 2 lam - lam_prev unless that start has
+    the larger residual |r|_inf (the guard); lam_prev <- the entry lam. True: prediction taken."""
+    guess = 2.0 * lam - lam_prev
+    taken = np.max(np.abs(module_field(J, v, lo, hi, guess)[1])) < \
+        np.max(np.abs(module_field(J, v, lo, hi, lam)[1]))
+    lam_prev[:] = lam
+    if taken:
+        lam[:] = guess
+    return bool(taken)
 
 
 def euler_numpy(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: np.ndarray,
@@ -175,14 +198,18 @@ class DualNet(Solver):
     budget_time_eps (network-time budget per module, in units of eps; the tighter of it and
     max_iter applies),
     tol (overrides the preset's eps_abs: each module stops when |J_i theta_dot_i - v_d|_inf
-    <= tol and |lambda_i^T (J_i theta_dot_i - v_d)| <= tol / k, see the module docstring).
+    <= tol and |lambda_i^T (J_i theta_dot_i - v_d)| <= tol / k, see the module docstring),
+    warm_mode ("extrapolate", the default: start from the guarded prediction 2 lambda_k -
+    lambda_{k-1}; "previous": from lambda_k; see the module docstring).
     """
 
     name: ClassVar[str] = "dualnet"
     integrator: ClassVar[str] = "euler"
     #: Steps per kernel call under a time limit: ~1-10 ms compiled at these sizes.
     _CHUNK: ClassVar[int] = kernels.CERT_EVERY * 2048
-    _OPTIONS: ClassVar[tuple[str, ...]] = ("eps", "step", "max_iter", "budget_time_eps", "tol")
+    _OPTIONS: ClassVar[tuple[str, ...]] = ("eps", "step", "max_iter", "budget_time_eps", "tol",
+                                           "warm_mode")
+    _WARM_MODES: ClassVar[tuple[str, ...]] = ("extrapolate", "previous")
 
     def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:
         super().__init__(preset, **options)
@@ -192,6 +219,10 @@ class DualNet(Solver):
         self.step = _positive(opts, "step", None)
         self.budget_time_eps = _positive(opts, "budget_time_eps", None)
         self.tol = _positive(opts, "tol", self.tolerance.eps_abs)
+        self.warm_mode = opts.pop("warm_mode", "extrapolate")
+        if self.warm_mode not in self._WARM_MODES:
+            raise ValueError(f"dualnet option warm_mode must be one of "
+                             f"{', '.join(map(repr, self._WARM_MODES))}, got {self.warm_mode!r}.")
         max_iter = opts.pop("max_iter", DEFAULT_MAX_ITER)
         if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) \
                 or max_iter < 1:
@@ -233,27 +264,48 @@ class DualNet(Solver):
                 return ModuleRun(theta, lam, "time_limit", done, done * alpha)
 
     # --- a team ----------------------------------------------------------------------------
-    def _initial_states(self, qp: CoopQP, warm: Result | None) -> list[np.ndarray]:
-        """Warm start from warm.y (stacked lambda) when it fits and is finite, else lambda = 0."""
-        y = None if warm is None else warm.y
+    @staticmethod
+    def _stacked(y: Any, kn: int) -> np.ndarray | None:
+        """A copy of y as the team's stacked lambda when it fits and is finite, else None."""
+        if y is None or np.shape(y) != (kn,) or not math.isfinite(float(np.dot(y, y))):
+            return None
+        return np.array(y, dtype=float)
+
+    def _initial_states(self, qp: CoopQP,
+                        warm: Result | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(lambda_k, lambda_{k-1}) stacked from warm.y and warm.extras["y_prev"]; None where
+        absent or unfit (no lambda_k: cold, lambda = 0; no lambda_{k-1}: no prediction)."""
         kn = qp.k * qp.n
-        if y is not None and np.shape(y) == (kn,) and math.isfinite(float(np.dot(y, y))):
-            lam = np.array(y, dtype=float)
-        else:
-            lam = np.zeros(kn)
-        return [lam[i * qp.n:(i + 1) * qp.n] for i in range(qp.k)]
+        lam = None if warm is None else self._stacked(warm.y, kn)
+        if lam is None or self.warm_mode != "extrapolate":
+            return lam, None
+        return lam, self._stacked(warm.extras.get("y_prev"), kn)
+
+    def _extrapolate(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                     lam: np.ndarray, lam_prev: np.ndarray) -> None:
+        kernels.extrapolate(np.ascontiguousarray(J), v, lo, hi, lam, lam_prev,
+                            np.empty(J.shape[1]))
 
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
         """k independent module runs (Remark 2); module wall times kept apart (decentralised)."""
         t0 = time.perf_counter()
         deadline = None if self.time_limit_s is None else t0 + self.time_limit_s
+        lam, prev = self._initial_states(qp, warm)
+        entry = None if lam is None else lam.copy()  # this run's lambda_k: the next y_prev
+        lam = np.zeros(qp.k * qp.n) if lam is None else lam
         runs, times = [], []
-        for J, lo, hi, lam in zip(qp.jacobians, qp.lower, qp.upper,
-                                  self._initial_states(qp, warm), strict=True):
+        for i, (J, lo, hi) in enumerate(zip(qp.jacobians, qp.lower, qp.upper, strict=True)):
+            part = slice(i * qp.n, (i + 1) * qp.n)
             t = time.perf_counter()
-            runs.append(self._run_module(J, qp.v_d, lo, hi, lam, self.tol / qp.k, deadline))
+            if prev is not None:  # the prediction is part of the module's work: timed
+                self._extrapolate(J, qp.v_d, lo, hi, lam[part], prev[part])
+            runs.append(self._run_module(J, qp.v_d, lo, hi, lam[part], self.tol / qp.k,
+                                         deadline))
             times.append(time.perf_counter() - t)
-        return self._result(qp, runs, times, time.perf_counter() - t0)
+        res = self._result(qp, runs, times, time.perf_counter() - t0)
+        if entry is not None:
+            res.extras["y_prev"] = entry
+        return res
 
     def _result(self, qp: CoopQP, runs: list[ModuleRun], times: list[float],
                 total: float) -> Result:
@@ -291,6 +343,10 @@ class DualNetNumpy(DualNet):
 
     def _kernel(self):
         return euler_numpy
+
+    def _extrapolate(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                     lam: np.ndarray, lam_prev: np.ndarray) -> None:
+        extrapolate_numpy(J, v, lo, hi, lam, lam_prev)
 
 
 class DualNetRK4(DualNet):

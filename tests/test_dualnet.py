@@ -18,6 +18,7 @@ from solvers.dualnet import (
     DualNetRK4,
     default_step,
     euler_numpy,
+    extrapolate_numpy,
     g,
     solve_arrays,
 )
@@ -156,9 +157,10 @@ def drifting_sequence(steps: int = 20) -> list[CoopQP]:
                    base.lower, base.upper) for s in range(steps)]
 
 
-@pytest.mark.parametrize("cls", [DualNet, DualNetRK4, DualNetODE])
-def test_warm_started_sequence_matches_cold_solves(cls):
-    solver, warm, saved = cls("high"), None, 0
+@pytest.mark.parametrize("mode", ["previous", "extrapolate"])
+@pytest.mark.parametrize("cls", CLASSES)
+def test_warm_started_sequence_matches_cold_solves(cls, mode):
+    solver, warm, saved = cls("high", warm_mode=mode), None, 0
     for qp in drifting_sequence():
         warm_res = solver.solve(qp, warm=warm)
         cold = solver.solve(qp)
@@ -274,3 +276,75 @@ def test_found_means_the_duality_gap_is_within_the_preset(name):
     gap = abs(sum(lam @ (Ji @ x - qp.v_d) for lam, Ji, x in
                   zip(np.split(res.y, 3), qp.jacobians, qp.split(res.x), strict=True)))
     assert m.duality_gap == pytest.approx(gap, rel=1e-6)  # the identity of the docstring
+
+
+def run_sequence(solver: DualNet, qps: list[CoopQP]) -> list[Result]:
+    out, warm = [], None
+    for qp in qps:
+        warm = solver.solve(qp, warm=warm)
+        out.append(warm)
+    return out
+
+
+def test_extrapolation_saves_steps_on_a_smooth_path():
+    # the team drifts linearly: 2 lambda_k - lambda_{k-1} is near the next optimum
+    seq = drifting_sequence()
+    prev = run_sequence(DualNet("high", warm_mode="previous"), seq)
+    extra = run_sequence(DualNet("high", warm_mode="extrapolate"), seq)
+    assert DualNet("high").warm_mode == "extrapolate"  # the default
+    assert "y_prev" not in prev[0].extras and "y_prev" not in extra[0].extras  # cold starts
+    np.testing.assert_array_equal(extra[2].extras["y_prev"], extra[1].y)
+    assert sum(r.iterations for r in extra[2:]) < sum(r.iterations for r in prev[2:])
+    for a, b in zip(prev, extra, strict=True):
+        np.testing.assert_allclose(a.x, b.x, atol=1e-7)
+
+
+def test_numpy_and_compiled_extrapolation_agree_to_1e12():
+    seq = drifting_sequence(8)
+    for a, b in zip(run_sequence(DualNet("high"), seq), run_sequence(DualNetNumpy("high"), seq),
+                    strict=True):
+        assert a.iterations == b.iterations
+        np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-12)
+    qp = seq[3]
+    for J, lo, hi in zip(qp.jacobians, qp.lower, qp.upper, strict=True):
+        rng = np.random.default_rng(J.shape[1])
+        for _ in range(5):  # both branches of the guard, same trajectory afterwards
+            lam, prev = rng.standard_normal(3), rng.standard_normal(3)
+            a_lam, a_prev, b_lam, b_prev = lam.copy(), prev.copy(), lam.copy(), prev.copy()
+            a_th, b_th = np.empty(J.shape[1]), np.empty(J.shape[1])
+            alpha = default_step(J)
+            a = kernels.euler_extrapolated(J, qp.v_d, lo, hi, a_lam, a_prev, a_th, -1.0, -1.0,
+                                           alpha, 30)
+            extrapolate_numpy(J, qp.v_d, lo, hi, b_lam, b_prev)
+            b = euler_numpy(J, qp.v_d, lo, hi, b_lam, b_th, -1.0, -1.0, alpha, 30)
+            assert a == b
+            np.testing.assert_array_equal(a_prev, lam)
+            np.testing.assert_allclose(a_lam, b_lam, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("cls", [DualNet, DualNetNumpy])
+def test_guard_keeps_the_plain_start_after_a_corner(cls):
+    # v_d turns by 90 degrees at period 2 (a corner of the square): at period 3 the prediction
+    # 2 lambda_2 - lambda_1 overshoots by the jump, the plain lambda_2 is already the optimum
+    base = random_qp(11, eta=0.15)
+    turned = CoopQP(base.jacobians, np.roll(base.v_d, 1), base.lower, base.upper)
+    seq = [base, base, turned, turned]
+    extra = run_sequence(cls("high", warm_mode="extrapolate"), seq)
+    prev = run_sequence(cls("high", warm_mode="previous"), seq)
+    lam2, lam1 = np.split(extra[2].y, 2), np.split(extra[1].y, 2)
+    for i, (J, lo, hi) in enumerate(zip(base.jacobians, base.lower, base.upper, strict=True)):
+        guess = 2 * lam2[i] - lam1[i]
+        bad = np.max(np.abs(J @ g(-J.T @ guess, lo, hi) - turned.v_d))
+        assert bad > 1e-3  # without the guard the run would start far off
+        start, before = lam2[i].copy(), lam1[i].copy()
+        assert not kernels.extrapolate(J, turned.v_d, lo, hi, start, before, np.empty(J.shape[1]))
+        np.testing.assert_array_equal(start, lam2[i])
+    assert extra[3].iterations == prev[3].iterations == 0  # same start: already converged
+    cold = cls("high").solve(turned)
+    np.testing.assert_allclose(extra[3].x, cold.x, atol=1e-7)
+
+
+def test_bad_warm_mode_is_a_clear_error():
+    with pytest.raises(ValueError, match="warm_mode must be one of 'extrapolate', 'previous'"):
+        DualNet("mid", warm_mode="linear")
