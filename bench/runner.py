@@ -139,6 +139,13 @@ class RunConfig:
             raise ValueError(f"unknown mode(s) {bad}; choose from {', '.join(MODES)}.")
         for p in self.presets:
             solvers.get_preset(p)
+        # checked here, not when the set is built minutes into a run
+        teams = [m if isinstance(m, tuple) else (m,) for m in self.ms or ()]
+        for name, values, what in (("ks", [(k,) for k in self.ks or ()], "arm counts"),
+                                   ("ms", teams, "joint counts or mixed teams like [4, 6, 7]")):
+            if not all(isinstance(v, int) and v >= 1 for team in values for v in team):
+                raise ValueError(f"{name} must list positive {what}, got "
+                                 f"{getattr(self, name)!r}.")
 
     def sets(self) -> list[SetSpec]:
         """The problem sets: each paper task once (its own k and m); for `random`, the k sweep

@@ -251,6 +251,11 @@ def test_toml_config_and_bad_values(tmp_path):
         runner.RunConfig(modes=("hot",))
     with pytest.raises(ValueError, match="unknown solver"):
         runner.RunConfig(solvers=("nope",)).solver_names()
+    path.write_text('ks = "x"\n')  # refused when loaded, not when the set is built
+    with pytest.raises(ValueError, match="ks must list positive arm counts"):
+        runner.load_config(path)
+    with pytest.raises(ValueError, match="ms must list positive joint counts"):
+        runner.RunConfig(ms=(6, (4, 0)))
 
 
 def test_cli_run_and_user_errors(tmp_path, capsys):
