@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import qpsolvers
@@ -41,9 +41,6 @@ class Metrics:
     x_error: float
     bound_violation: float
     duals: str  # "solver", "recovered" or "none" (no usable x)
-
-    def as_dict(self) -> dict:
-        return asdict(self)
 
 
 NO_ANSWER = Metrics(math.inf, math.inf, math.inf, math.inf, math.inf, math.inf, "none")

@@ -222,11 +222,6 @@ def from_urdf(path: str | Path, tip_frame: str, base=(0.0, 0.0, 0.0),
     return Arm(model, tip_frame, base=base, name=name or model.name or path.stem)
 
 
-def wrap_angles(q: np.ndarray) -> np.ndarray:
-    """Angles mapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(q, dtype=float), 2 * np.pi)
-
-
 def inverse_kinematics(arm: Arm, target, q_start=None, tol_m: float = 1e-9,
                        max_iter: int = 500, face_target: bool = False,
                        margin_rad: float = np.deg2rad(5.0)) -> np.ndarray:

@@ -73,12 +73,6 @@ class SimRecord:
     def k(self) -> int:
         return len(self.theta)
 
-    def max_error(self, which: str = "position", after_s: float = 0.0) -> np.ndarray:
-        """Largest |error| per axis over t >= after_s, shape (3,)."""
-        series = {"position": self.position_error, "velocity": self.velocity_error}[which]
-        mask = self.t >= after_s
-        return np.max(np.abs(series[mask]), axis=0) if mask.any() else np.full(3, np.nan)
-
 
 # --- helpers ---------------------------------------------------------------------------------
 
