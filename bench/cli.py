@@ -135,26 +135,31 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"plan: {len(sets)} problem sets x {len(names)} solvers x {len(cfg.presets)} presets "
           f"x {len(cfg.modes)} modes, {cfg.count} problems each, {cfg.repeats} repeats: "
           f"{cfg.planned_solves()} solver calls (the bar's ETA is the estimate)", flush=True)
-    bar = tqdm(total=0, unit="job", file=sys.stderr, dynamic_ncols=True)
+    # made once the run holds its folder and lock, so an error before that prints alone
+    bars: list[tqdm] = []
 
     def start(total: int) -> None:
-        bar.total = total
-        bar.refresh()
+        bars.append(tqdm(total=total, unit="job", file=sys.stderr, dynamic_ncols=True))
+
+    def close_bar() -> None:
+        for bar in bars:
+            bar.close()
 
     try:
-        summary = runner.run(cfg, args.out, resume=args.resume, progress=bar.update,
-                             on_start=start, isolate=args.isolate)
+        summary = runner.run(cfg, args.out, resume=args.resume,
+                             progress=lambda n: bars[0].update(n), on_start=start,
+                             isolate=args.isolate)
     except KeyboardInterrupt:
-        bar.close()
+        close_bar()
         csv_path = Path(args.out) / runner.CSV_NAME
         kept = max(0, len(csv_path.read_text().splitlines()) - 1) if csv_path.exists() else 0
         print(f"interrupted: {kept} finished rows kept in {csv_path}; rerun the same command "
               "with --resume to complete it.", file=sys.stderr)
         return 130
     except BaseException:
-        bar.close()  # the error message gets a line of its own
+        close_bar()  # the error message gets a line of its own
         raise
-    bar.close()
+    close_bar()
     print(f"wrote {summary.rows} rows ({summary.skipped} already done) to {summary.csv} and "
           f"{summary.meta} in {summary.wall_s:.1f} s")
     return 0
