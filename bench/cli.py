@@ -175,6 +175,8 @@ def _add_check(sub: argparse._SubParsersAction) -> None:
 def _cmd_check(args: argparse.Namespace) -> int:
     from bench import runner
 
+    if args.solvers == []:  # `--solvers ""` would check nothing and pass
+        raise UserError("--solvers names no solver; give one or more, e.g. --solvers osqp,dualnet.")
     rows = runner.check_agreement(args.solvers)
     by_solver: dict[str, list] = {}
     for r in rows:

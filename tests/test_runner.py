@@ -276,6 +276,8 @@ def test_check_agreement_passes_and_flags_disagreement(monkeypatch, capsys):
     assert cli.main(["check", "--solvers", "oracle,null"]) == 1
     out = capsys.readouterr().out
     assert "DISAGREE null on agree-0000" in out
+    assert cli.main(["check", "--solvers", ","]) == 2  # checking nothing is no pass
+    assert "names no solver" in capsys.readouterr().err
 
 
 def test_set_params_pick_benchmark_paper_and_singular_sets():
