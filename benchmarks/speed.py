@@ -5,7 +5,8 @@ Prints, asserts nothing. Measured in one run, BLAS at one thread, gc off in time
 - the compiled Euler kernel (`solvers._dualnet_kernels.euler`, the fast path), cold (lambda = 0)
   to 1e-9 and warm along the whole trajectory, from the previous period's lambda ("previous")
   and from the guarded linear prediction 2 lambda_k - lambda_{k-1}
-  (`kernels.euler_extrapolated`, "extrapolate");
+  (`kernels.euler_extrapolated`, "extrapolate"), and the latter with the period's data in two
+  buffers (`kernels.euler_packed`, "packed": fewer arguments for numba's dispatch);
 - the full `Solver.solve` path of "dualnet" on the same module QPs (CoopQP with k = 1);
 - every other registered QP solver at preset "high", cold and warm, on a window of
   consecutive periods, and the ratio of the fastest (native API, and through qpsolvers) to the
@@ -35,7 +36,7 @@ from solvers import _dualnet_kernels as kernels
 
 TOL = 1e-9
 SKIP = ("dualnet", "exact", "pinv")  # the network itself and the non-QP baselines
-KERNEL_MODES = {"cold": ("cold",), "warm": ("previous", "extrapolate")}  # per solver mode
+KERNEL_MODES = {"cold": ("cold",), "warm": ("previous", "extrapolate", "packed")}  # per solver mode
 
 
 def roll_out(period_s: float, arm: int) -> list[CoopQP]:
@@ -70,9 +71,12 @@ def timer_cost() -> float:
 def kernel_times(qps: list[CoopQP], mode: str, repeats: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-call seconds and iterations of the compiled kernel over `qps`, `repeats` times.
 
-    mode: "cold" (lambda = 0), "previous" (the last period's lambda) or "extrapolate"
-    (`kernels.euler_extrapolated`: 2 lambda_k - lambda_{k-1}, guarded, in the same call).
+    mode: "cold" (lambda = 0), "previous" (the last period's lambda), "extrapolate"
+    (`kernels.euler_extrapolated`: 2 lambda_k - lambda_{k-1}, guarded, in the same call) or
+    "packed" (the same through `kernels.euler_packed`, the period's data in two buffers).
     """
+    if mode == "packed":
+        return packed_times(qps, repeats)
     arrays = [(np.ascontiguousarray(p.jacobians[0]), np.array(p.v_d), np.array(p.lower[0]),
                np.array(p.upper[0])) for p in qps]
     theta = np.empty(arrays[0][0].shape[1])
@@ -96,6 +100,33 @@ def kernel_times(qps: list[CoopQP], mode: str, repeats: int) -> tuple[np.ndarray
                 t0 = perf()
                 its, code, _ = euler(J, v, lo, hi, lam, theta, TOL, TOL, 0.0, 10**6)  # k = 1
                 t_run[k] = perf() - t0
+            i_run[k] = its if code == kernels.OPTIMAL else -1
+        times.append(t_run)
+        iters.append(i_run)
+    return np.concatenate(times), np.concatenate(iters)
+
+
+def packed_times(qps: list[CoopQP], repeats: int) -> tuple[np.ndarray, np.ndarray]:
+    """`kernel_times` of mode "packed": each period's (J, lo, hi, v_d) prebuilt into one buffer,
+    as a controller would write its Jacobian into a preallocated one."""
+    bufs = []
+    for p in qps:
+        J = p.jacobians[0]
+        P = np.zeros((J.shape[0] + 3, J.shape[1]))
+        P[:-3], P[-3], P[-2], P[-1, :J.shape[0]] = J, p.lower[0], p.upper[0], p.v_d
+        bufs.append(P)
+    start = np.zeros(2 * 3 + bufs[0].shape[1])
+    kernels.euler_packed(bufs[0], start, TOL, TOL, 10**6, False)  # converged at period 0
+    start[3:6] = start[:3]
+    kernels.euler_packed(bufs[0], start.copy(), TOL, TOL, 10**6, True)  # compiled untimed
+    packed, perf, times, iters = kernels.euler_packed, time.perf_counter, [], []
+    for _ in range(repeats):
+        S = start.copy()
+        t_run, i_run = np.empty(len(bufs)), np.empty(len(bufs), dtype=int)
+        for k, P in enumerate(bufs):
+            t0 = perf()
+            its, code = packed(P, S, TOL, TOL, 10**6, True)
+            t_run[k] = perf() - t0
             i_run[k] = its if code == kernels.OPTIMAL else -1
         times.append(t_run)
         iters.append(i_run)
@@ -159,7 +190,7 @@ def main() -> None:
 def run_all(qps: list[CoopQP], window: list[CoopQP], names: list[str], repeats: int) -> list:
     lines = []
     kernel = {}
-    for mode in ("cold", "previous", "extrapolate"):
+    for mode in ("cold", "previous", "extrapolate", "packed"):
         ts, its = kernel_times(qps, mode, repeats)
         wt, _ = kernel_times(window, mode, repeats)
         kernel[mode] = float(np.median(wt))

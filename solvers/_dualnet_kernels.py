@@ -300,3 +300,25 @@ def _extrapolate3(J, v, lo, hi, lam, lam_prev, theta):
     if taken:
         lam[0], lam[1], lam[2] = g0, g1, g2
     return taken
+
+
+@njit(cache=True)
+def euler_packed(P, S, tol, gap_tol, max_iter, predict):
+    """`euler_extrapolated` (predict True) or `euler` on two packed buffers, for real-time loops.
+
+    numba's dispatch costs ~45 ns per array argument, more than an Euler step at n = 3, so a
+    controller that keeps its period's data in two preallocated buffers saves ~0.2 us a call:
+    P (n + 3, m): rows 0..n-1 J, row n the lower bounds, row n+1 the upper bounds, row n+2
+    v_d in its first n entries (m >= n); S (2n + m,): lambda, lambda_{k-1}, theta_dot, in place
+    (predict False leaves lambda_{k-1} alone).
+    Same arithmetic as the unpacked kernels, so the same results. Returns (iterations, code).
+    """
+    n, m = P.shape[0] - 3, P.shape[1]
+    J, lo, hi, v = P[:n], P[n], P[n + 1], P[n + 2, :n]
+    lam, prev, theta = S[:n], S[n:2 * n], S[2 * n:2 * n + m]
+    if predict:
+        its, code, _ = euler_extrapolated(J, v, lo, hi, lam, prev, theta, tol, gap_tol, 0.0,
+                                          max_iter)
+    else:
+        its, code, _ = euler(J, v, lo, hi, lam, theta, tol, gap_tol, 0.0, max_iter)
+    return its, code

@@ -348,3 +348,27 @@ def test_guard_keeps_the_plain_start_after_a_corner(cls):
 def test_bad_warm_mode_is_a_clear_error():
     with pytest.raises(ValueError, match="warm_mode must be one of 'extrapolate', 'previous'"):
         DualNet("mid", warm_mode="linear")
+
+
+def test_packed_kernel_is_the_unpacked_one():
+    seq = drifting_sequence(6)
+    J0 = seq[0].jacobians[0]
+    S = np.zeros(6 + J0.shape[1])
+    lam, prev, theta = np.zeros(3), np.zeros(3), np.empty(J0.shape[1])
+    for s, qp in enumerate(seq):
+        J, lo, hi = qp.jacobians[0], qp.lower[0], qp.upper[0]
+        P = np.zeros((6, J.shape[1]))
+        P[:3], P[3], P[4], P[5, :3] = J, lo, hi, qp.v_d
+        predict = s > 1
+        a = kernels.euler_packed(P, S, 1e-9, 1e-9, 10**6, predict)
+        if predict:
+            b = kernels.euler_extrapolated(J, qp.v_d, lo, hi, lam, prev, theta, 1e-9, 1e-9,
+                                           0.0, 10**6)
+        else:
+            prev[:] = lam
+            b = kernels.euler(J, qp.v_d, lo, hi, lam, theta, 1e-9, 1e-9, 0.0, 10**6)
+        assert a == b[:2] and a[1] == kernels.OPTIMAL
+        np.testing.assert_array_equal(S[:3], lam)
+        np.testing.assert_array_equal(S[6:], theta)
+        if not predict:
+            S[3:6] = prev  # the caller keeps lambda_{k-1} when it does not predict
