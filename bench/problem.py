@@ -14,7 +14,6 @@ network (eq. 14) sees.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -220,7 +219,3 @@ def joint_limited_bounds(
     hi = np.minimum(eta_plus, c0 * (np.asarray(theta_max) - theta))
     return np.minimum(lo, eta_plus), np.maximum(hi, np.minimum(lo, eta_plus))
 
-
-def stack_per_arm(parts: Sequence[np.ndarray]) -> np.ndarray:
-    """Per-arm vectors -> one stacked vector."""
-    return np.concatenate([np.asarray(p, dtype=float) for p in parts])
