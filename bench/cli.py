@@ -85,7 +85,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--modes", type=str_list, help="comma-separated: cold,warm")
     p.add_argument("--repeats", type=positive_int, help="timed solves per problem")
     p.add_argument("--count", type=positive_int, help="problems per set")
-    p.add_argument("--time-limit", type=positive_float, dest="time_limit_s",
+    p.add_argument("--time-limit-s", "--time-limit", type=positive_float, dest="time_limit_s",
                    help="seconds per solve; an overrun is recorded as time_limit")
     p.add_argument("--period-s", type=positive_float, help="sample period of the sets, s "
                    "(default 0.05 for the benchmark sets, 0.01 with --paper-bounds and for "
@@ -310,8 +310,8 @@ def _add_problems(sub: argparse._SubParsersAction) -> None:
                    help="with --grid: the grid's sets at the paper's eta = 1 rad/s")
     p.add_argument("--k", type=positive_int, help="arms of the random team (default 4)")
     p.add_argument("--m", type=joints, help="joints per arm of the random team, 6 or 4-6-7")
-    p.add_argument("--period", type=positive_float, help="control period, s (default 0.05; "
-                   "0.01 with --eta/--speed-scale)")
+    p.add_argument("--period-s", "--period", type=positive_float, dest="period",
+                   help="control period, s (default 0.05; 0.01 with --eta/--speed-scale)")
     p.add_argument("--count", type=positive_int, help="problems per set (default 100; 21 for "
                    "singular; with --grid as `run`)")
     p.add_argument("--speed-scale", type=positive_float, help="task speed x this")
