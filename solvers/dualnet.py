@@ -286,21 +286,39 @@ class DualNet(Solver):
         kernels.extrapolate(np.ascontiguousarray(J), v, lo, hi, lam, lam_prev,
                             np.empty(J.shape[1]))
 
+    def _predict_and_run(self, J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                         lam: np.ndarray, prev: np.ndarray | None, gap_tol: float,
+                         deadline: float | None) -> ModuleRun:
+        """`_run_module` after the guarded prediction (prev: lambda_{k-1}, None: none), both
+        part of the module's timed work; compiled Euler without a limit fuses them (one call)."""
+        if prev is None:
+            return self._run_module(J, v, lo, hi, lam, gap_tol, deadline)
+        if deadline is None and self.budget_time_eps is None and \
+                self._kernel() is kernels.euler:
+            J = np.ascontiguousarray(J)
+            theta = np.empty(J.shape[1])
+            its, code, alpha = kernels.euler_extrapolated(J, v, lo, hi, lam, prev, theta,
+                                                          self.tol, gap_tol, self.step or 0.0,
+                                                          self.max_iter)
+            return ModuleRun(theta, lam, _STATUS[code], its, its * alpha)
+        self._extrapolate(J, v, lo, hi, lam, prev)
+        return self._run_module(J, v, lo, hi, lam, gap_tol, deadline)
+
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
         """k independent module runs (Remark 2); module wall times kept apart (decentralised)."""
         t0 = time.perf_counter()
         deadline = None if self.time_limit_s is None else t0 + self.time_limit_s
         lam, prev = self._initial_states(qp, warm)
-        entry = None if lam is None else lam.copy()  # this run's lambda_k: the next y_prev
+        # the next run's y_prev is this run's entry lambda_k: the prediction writes it into prev
+        entry = prev if prev is not None else None if lam is None else lam.copy()
         lam = np.zeros(qp.k * qp.n) if lam is None else lam
         runs, times = [], []
         for i, (J, lo, hi) in enumerate(zip(qp.jacobians, qp.lower, qp.upper, strict=True)):
             part = slice(i * qp.n, (i + 1) * qp.n)
             t = time.perf_counter()
-            if prev is not None:  # the prediction is part of the module's work: timed
-                self._extrapolate(J, qp.v_d, lo, hi, lam[part], prev[part])
-            runs.append(self._run_module(J, qp.v_d, lo, hi, lam[part], self.tol / qp.k,
-                                         deadline))
+            runs.append(self._predict_and_run(J, qp.v_d, lo, hi, lam[part],
+                                              None if prev is None else prev[part],
+                                              self.tol / qp.k, deadline))
             times.append(time.perf_counter() - t)
         res = self._result(qp, runs, times, time.perf_counter() - t0)
         if entry is not None:

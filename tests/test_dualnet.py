@@ -372,3 +372,15 @@ def test_packed_kernel_is_the_unpacked_one():
         np.testing.assert_array_equal(S[6:], theta)
         if not predict:
             S[3:6] = prev  # the caller keeps lambda_{k-1} when it does not predict
+
+
+def test_fused_and_chunked_extrapolation_agree():
+    # the fused kernel (no limit) and extrapolate + chunked runs (time limit) are one trajectory
+    seq = drifting_sequence(6)
+    limited = DualNet("high")
+    limited.time_limit_s = 60.0
+    for a, b in zip(run_sequence(DualNet("high"), seq), run_sequence(limited, seq),
+                    strict=True):
+        assert a.iterations == b.iterations
+        np.testing.assert_array_equal(a.x, b.x)
+        np.testing.assert_array_equal(a.extras.get("y_prev", 0), b.extras.get("y_prev", 0))
