@@ -7,7 +7,8 @@ Prints, asserts nothing. Measured in one run, BLAS at one thread, gc off in time
   and from the guarded linear prediction 2 lambda_k - lambda_{k-1}
   (`kernels.euler_extrapolated`, "extrapolate"), and the latter with the period's data in two
   buffers (`kernels.euler_packed`, "packed": fewer arguments for numba's dispatch);
-- the full `Solver.solve` path of "dualnet" on the same module QPs (CoopQP with k = 1);
+- the full `Solver.solve` path of "dualnet" on the same module QPs (CoopQP with k = 1), with
+  its default warm start (extrapolate) and with warm_mode="previous";
 - every other registered QP solver at preset "high", cold and warm, on a window of
   consecutive periods, and the ratio of the fastest (native API, and through qpsolvers) to the
   network on that same window.
@@ -68,69 +69,56 @@ def timer_cost() -> float:
     return float(np.median(ts))
 
 
-def kernel_times(qps: list[CoopQP], mode: str, repeats: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-call seconds and iterations of the compiled kernel over `qps`, `repeats` times.
+MODES = ("cold", "previous", "extrapolate", "packed")
 
-    mode: "cold" (lambda = 0), "previous" (the last period's lambda), "extrapolate"
-    (`kernels.euler_extrapolated`: 2 lambda_k - lambda_{k-1}, guarded, in the same call) or
-    "packed" (the same through `kernels.euler_packed`, the period's data in two buffers).
+
+def kernel_times(qps: list[CoopQP], repeats: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per-call seconds and iterations of the compiled kernel over `qps`, per mode.
+
+    Modes: "cold" (lambda = 0), "previous" (the last period's lambda), "extrapolate"
+    (`kernels.euler_extrapolated`: 2 lambda_k - lambda_{k-1}, guarded, in the same call) and
+    "packed" (the same through `kernels.euler_packed`, each period's (J, lo, hi, v_d) prebuilt
+    in one buffer, as a controller would write its Jacobian into a preallocated one). Each mode
+    keeps its own state; the modes take turns period by period, so load changes hit them alike.
     """
-    if mode == "packed":
-        return packed_times(qps, repeats)
     arrays = [(np.ascontiguousarray(p.jacobians[0]), np.array(p.v_d), np.array(p.lower[0]),
                np.array(p.upper[0])) for p in qps]
-    theta = np.empty(arrays[0][0].shape[1])
+    bufs = []
+    for J, v, lo, hi in arrays:
+        P = np.zeros((J.shape[0] + 3, J.shape[1]))
+        P[:-3], P[-3], P[-2], P[-1, :J.shape[0]] = J, lo, hi, v
+        bufs.append(P)
+    m = arrays[0][0].shape[1]
+    theta = np.empty(m)
     start = np.zeros(3)
     kernels.euler(*arrays[0], start, theta, TOL, TOL, 0.0, 10**6)  # converged at period 0
     kernels.euler_extrapolated(*arrays[0], start.copy(), start.copy(), theta, TOL, TOL, 0.0,
                                10**6)  # compiled before timing
-    times, iters = [], []
-    euler, extra, perf = kernels.euler, kernels.euler_extrapolated, time.perf_counter
-    for _ in range(repeats):
-        lam, prev = start.copy(), start.copy()
-        t_run, i_run = np.empty(len(arrays)), np.empty(len(arrays), dtype=int)
-        for k, (J, v, lo, hi) in enumerate(arrays):
-            if mode == "cold":
-                lam[:] = 0.0
-            if mode == "extrapolate":
-                t0 = perf()
-                its, code, _ = extra(J, v, lo, hi, lam, prev, theta, TOL, TOL, 0.0, 10**6)
-                t_run[k] = perf() - t0
-            else:
-                t0 = perf()
-                its, code, _ = euler(J, v, lo, hi, lam, theta, TOL, TOL, 0.0, 10**6)  # k = 1
-                t_run[k] = perf() - t0
-            i_run[k] = its if code == kernels.OPTIMAL else -1
-        times.append(t_run)
-        iters.append(i_run)
-    return np.concatenate(times), np.concatenate(iters)
-
-
-def packed_times(qps: list[CoopQP], repeats: int) -> tuple[np.ndarray, np.ndarray]:
-    """`kernel_times` of mode "packed": each period's (J, lo, hi, v_d) prebuilt into one buffer,
-    as a controller would write its Jacobian into a preallocated one."""
-    bufs = []
-    for p in qps:
-        J = p.jacobians[0]
-        P = np.zeros((J.shape[0] + 3, J.shape[1]))
-        P[:-3], P[-3], P[-2], P[-1, :J.shape[0]] = J, p.lower[0], p.upper[0], p.v_d
-        bufs.append(P)
-    start = np.zeros(2 * 3 + bufs[0].shape[1])
-    kernels.euler_packed(bufs[0], start, TOL, TOL, 10**6, False)  # converged at period 0
-    start[3:6] = start[:3]
-    kernels.euler_packed(bufs[0], start.copy(), TOL, TOL, 10**6, True)  # compiled untimed
-    packed, perf, times, iters = kernels.euler_packed, time.perf_counter, [], []
-    for _ in range(repeats):
-        S = start.copy()
-        t_run, i_run = np.empty(len(bufs)), np.empty(len(bufs), dtype=int)
-        for k, P in enumerate(bufs):
+    kernels.euler_packed(bufs[0], np.zeros(6 + m), TOL, TOL, 10**6, True)
+    euler, extra, packed = kernels.euler, kernels.euler_extrapolated, kernels.euler_packed
+    perf, n = time.perf_counter, len(arrays)
+    t_all = {mode: np.empty((repeats, n)) for mode in MODES}
+    i_all = {mode: np.empty((repeats, n), dtype=int) for mode in MODES}
+    for rep in range(repeats):
+        lam, cold = start.copy(), np.zeros(3)
+        lam_x, prev_x = start.copy(), start.copy()
+        S = np.concatenate([start, start, np.zeros(m)])
+        for k, ((J, v, lo, hi), P) in enumerate(zip(arrays, bufs, strict=True)):
+            cold[:] = 0.0
             t0 = perf()
-            its, code = packed(P, S, TOL, TOL, 10**6, True)
-            t_run[k] = perf() - t0
-            i_run[k] = its if code == kernels.OPTIMAL else -1
-        times.append(t_run)
-        iters.append(i_run)
-    return np.concatenate(times), np.concatenate(iters)
+            out_c = euler(J, v, lo, hi, cold, theta, TOL, TOL, 0.0, 10**6)  # k = 1
+            t1 = perf()
+            out_p = euler(J, v, lo, hi, lam, theta, TOL, TOL, 0.0, 10**6)
+            t2 = perf()
+            out_x = extra(J, v, lo, hi, lam_x, prev_x, theta, TOL, TOL, 0.0, 10**6)
+            t3 = perf()
+            out_k = packed(P, S, TOL, TOL, 10**6, True)
+            t4 = perf()
+            for mode, dt, out in zip(MODES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3),
+                                     (out_c, out_p, out_x, out_k), strict=True):
+                t_all[mode][rep, k] = dt
+                i_all[mode][rep, k] = out[0] if out[1] == kernels.OPTIMAL else -1
+    return {mode: (t_all[mode].ravel(), i_all[mode].ravel()) for mode in MODES}
 
 
 def solver_times(make: Callable[[], solvers.Solver], qps: list[CoopQP], warm: bool,
@@ -187,12 +175,22 @@ def main() -> None:
         print(line)
 
 
+NET_PREVIOUS = "dualnet warm_mode=previous"
+
+
+def make(name: str) -> solvers.Solver:
+    """A solver at preset "high"; NET_PREVIOUS is "dualnet" warm-started the plain way."""
+    if name == NET_PREVIOUS:
+        return solvers.make("dualnet", "high", warm_mode="previous")
+    return solvers.make(name, "high")
+
+
 def run_all(qps: list[CoopQP], window: list[CoopQP], names: list[str], repeats: int) -> list:
     lines = []
     kernel = {}
-    for mode in ("cold", "previous", "extrapolate", "packed"):
-        ts, its = kernel_times(qps, mode, repeats)
-        wt, _ = kernel_times(window, mode, repeats)
+    whole, part = kernel_times(qps, repeats), kernel_times(window, repeats)
+    for mode in MODES:
+        (ts, its), wt = whole[mode], part[mode][0]
         kernel[mode] = float(np.median(wt))
         ok = its[its >= 0]
         lines.append(f"dualnet kernel {mode}: {stats(ts)}   iterations median {np.median(ok):.0f}"
@@ -200,10 +198,9 @@ def run_all(qps: list[CoopQP], window: list[CoopQP], names: list[str], repeats: 
     reference = [solvers.make("exact", "high").solve(p).x for p in window]
     results = {}
     for mode in ("cold", "warm"):
-        for name in ["dualnet"] + names:
+        for name in ["dualnet", NET_PREVIOUS] + names:
             try:
-                r = solver_times(lambda n=name: solvers.make(n, "high"), window, mode == "warm",
-                                 reference)
+                r = solver_times(lambda n=name: make(n), window, mode == "warm", reference)
             except Exception as exc:  # a backend that cannot run here is reported, not fatal
                 lines.append(f"{name:24s} {mode}: skipped ({type(exc).__name__}: {exc})")
                 continue
@@ -222,7 +219,8 @@ def ratios(results: dict, kernel: dict) -> list[str]:
         for group, pick in (("native", lambda n: not n.startswith("qpsolvers:")),
                             ("qpsolvers", lambda n: n.startswith("qpsolvers:"))):
             cands = {n: float(np.median(r["times"])) for (n, m), r in results.items()
-                     if m == mode and n != "dualnet" and pick(n) and r["failed"] == 0}
+                     if m == mode and not n.startswith("dualnet") and pick(n) and
+                     r["failed"] == 0}
             if not cands:
                 lines.append(f"{mode} {group}: no QP solver solved every problem of the window")
                 continue
