@@ -115,9 +115,18 @@ def _field3_scalar(J, v, lo, hi, l0, l1, l2, theta):
 def _euler3(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter):
     """`euler` for n = 3 with the state in registers (the common case: position control)."""
     l0, l1, l2 = lam[0], lam[1], lam[2]
+    r0, r1, r2 = _field3_scalar(J, v, lo, hi, l0, l1, l2, theta)
+    return _euler3_from(J, v, lo, hi, lam, theta, l0, l1, l2, r0, r1, r2, tol, gap_tol, alpha,
+                        max_iter)
+
+
+@njit(cache=True)
+def _euler3_from(J, v, lo, hi, lam, theta, l0, l1, l2, r0, r1, r2, tol, gap_tol, alpha,
+                 max_iter):
+    """The loop of `_euler3` from the state (l0, l1, l2) whose residual r and output theta
+    are already computed; writes the final state into lam."""
     it, code = 0, MAX_ITER
     while True:
-        r0, r1, r2 = _field3_scalar(J, v, lo, hi, l0, l1, l2, theta)
         if max(abs(r0), abs(r1), abs(r2)) <= tol and \
                 abs(l0 * r0 + l1 * r1 + l2 * r2) <= gap_tol:
             code = OPTIMAL
@@ -131,6 +140,7 @@ def _euler3(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter):
         l1 += alpha * r1
         l2 += alpha * r2
         it += 1
+        r0, r1, r2 = _field3_scalar(J, v, lo, hi, l0, l1, l2, theta)
     lam[0], lam[1], lam[2] = l0, l1, l2
     return it, code, alpha
 
@@ -282,24 +292,28 @@ def euler_extrapolated(J, v, lo, hi, lam, lam_prev, theta, tol, gap_tol, alpha, 
     """`extrapolate` then `euler` in one call (the real-time fast path): same arguments as
     `euler` plus lam_prev, the state of the period before, which becomes lam's entry value."""
     if J.shape[0] == 3:
-        _extrapolate3(J, v, lo, hi, lam, lam_prev, theta)
-    else:
-        extrapolate(J, v, lo, hi, lam, lam_prev, theta)
+        return _euler3_extrapolated(J, v, lo, hi, lam, lam_prev, theta, tol, gap_tol, alpha,
+                                    max_iter)
+    extrapolate(J, v, lo, hi, lam, lam_prev, theta)
     return euler(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter)
 
 
 @njit(cache=True)
-def _extrapolate3(J, v, lo, hi, lam, lam_prev, theta):
-    """`extrapolate` for n = 3 in registers (no scratch arrays: ~0.1 us less per call)."""
+def _euler3_extrapolated(J, v, lo, hi, lam, lam_prev, theta, tol, gap_tol, alpha, max_iter):
+    """`euler_extrapolated` for n = 3 in registers; the taken start's residual, computed by the
+    guard, is the loop's first (one field evaluation less than guard + `_euler3`)."""
+    if alpha <= 0.0:
+        alpha = default_step(J, False)
     l0, l1, l2 = lam[0], lam[1], lam[2]
-    g0, g1, g2 = 2.0 * l0 - lam_prev[0], 2.0 * l1 - lam_prev[1], 2.0 * l2 - lam_prev[2]
+    lam_prev[0], g0 = l0, 2.0 * l0 - lam_prev[0]
+    lam_prev[1], g1 = l1, 2.0 * l1 - lam_prev[1]
+    lam_prev[2], g2 = l2, 2.0 * l2 - lam_prev[2]
     r0, r1, r2 = _field3_scalar(J, v, lo, hi, l0, l1, l2, theta)
-    s0, s1, s2 = _field3_scalar(J, v, lo, hi, g0, g1, g2, theta)
-    lam_prev[0], lam_prev[1], lam_prev[2] = l0, l1, l2
-    taken = max(abs(s0), abs(s1), abs(s2)) < max(abs(r0), abs(r1), abs(r2))
-    if taken:
-        lam[0], lam[1], lam[2] = g0, g1, g2
-    return taken
+    s0, s1, s2 = _field3_scalar(J, v, lo, hi, g0, g1, g2, theta)  # theta: the prediction's
+    if max(abs(s0), abs(s1), abs(s2)) < max(abs(r0), abs(r1), abs(r2)):
+        return _euler3_from(J, v, lo, hi, lam, theta, g0, g1, g2, s0, s1, s2, tol, gap_tol,
+                            alpha, max_iter)
+    return _euler3(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter)  # the plain start
 
 
 @njit(cache=True)
