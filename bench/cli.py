@@ -389,7 +389,8 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--periods-ms", type=lambda t: [positive_float(x) for x in str_list(t)],
                    default=[1.0, 10.0], help="control periods in ms (1,10)")
     p.add_argument("--quick", action="store_true", help="1 s horizons: a smoke test")
-    p.add_argument("--jobs", type=positive_int, default=1, help="worker processes (1)")
+    p.add_argument("--jobs", type=positive_int, default=os.cpu_count() or 1,
+                   help="worker processes for the closed-loop runs (default: one per core)")
     p.set_defaults(func=_cmd_reproduce)
 
 
