@@ -31,9 +31,9 @@ def test_stacked_problem_is_eq5():
 
 def test_stacked_solution_splits_into_module_solutions():
     qp = _team()
-    x = qpsolvers.solve_problem(qp.stacked(), solver="clarabel").x
+    x = qpsolvers.solve_problem(qp.stacked(sparse=True), solver="clarabel").x
     for module, xi in zip(qp.modules(), qp.split(x), strict=True):
-        xm = qpsolvers.solve_problem(module.stacked(), solver="clarabel").x
+        xm = qpsolvers.solve_problem(module.stacked(sparse=True), solver="clarabel").x
         assert np.allclose(xi, xm, atol=1e-7)  # Remark 2: the problem separates by arm
     assert qp.objective(x) == pytest.approx(0.5 * x @ x)
     assert np.max(qp.equality_residuals(x)) < 1e-7
