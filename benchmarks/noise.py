@@ -3,7 +3,7 @@
 The two runs take turns job by job (one problem set, solver, preset and mode; the first to go
 alternates), each with its own solver instances, so a change of the machine's load between the
 runs is not read as noise; --sequential runs one whole run after the other instead (through
-bench.runner, as `dualnet-bench run` does).
+bench.run.runner, as `dualnet-bench run` does).
 
 A cell is (problem set, solver, preset, mode). Per run and cell: the median runtime over the
 cell's problems (`runtime` of results.csv: each problem's own median over its calibrated
@@ -18,7 +18,7 @@ the worst cell.
 
 Prints the share of agreeing cells and every cell that disagrees; exit status 1 below
 --need (default 0.9). The default subset: transport and random teams k = 2 and 16 at m = 6,
-20 problems per cell, every installed solver but the slow ones (bench.plan.SLOW_SUBSETS),
+20 problems per cell, every installed solver but the slow ones (bench.run.config.SLOW_SUBSETS),
 preset mid, cold and warm.
 """
 
@@ -37,9 +37,15 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from bench import metrics, plan, runner, sets
-from bench.executor import run_job
-from bench.timing import InProcess
+from bench.measure import metrics
+
+from bench.run import config as plan
+
+from bench.run import runner
+
+from bench.run import recipes as sets
+from bench.run.executor import run_job
+from bench.measure.timing import InProcess
 
 CELL = ["scenario", "k", "m", "solver", "preset", "mode"]
 #: Seed of every bootstrap interval here (as the report's: the same CSV, the same interval).
@@ -55,7 +61,7 @@ def config(args: argparse.Namespace) -> plan.GridConfig:
 
 
 def interleaved(cfg: plan.GridConfig) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Both runs' rows, the runs taking turns job by job (as bench.runner times each job)."""
+    """Both runs' rows, the runs taking turns job by job (as bench.run.runner times each job)."""
     runs: tuple[list, list] = ([], [])
     solves = (InProcess(), InProcess())
     psets = [(spec, sets.build_set(spec, cfg)) for spec in cfg.sets()]
@@ -72,7 +78,7 @@ def interleaved(cfg: plan.GridConfig) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def sequential(cfg: plan.GridConfig, root: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Both runs' rows, one whole `bench.runner.run` after the other."""
+    """Both runs' rows, one whole `bench.run.runner.run` after the other."""
     for run in ("run1", "run2"):
         runner.run(cfg, root / run)
     return (pd.read_csv(root / "run1" / "results.csv"),

@@ -29,7 +29,7 @@ import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
 import solvers
-from bench.scenarios import random_team
+from bench.scenarios.registry import random_team
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP
 

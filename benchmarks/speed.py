@@ -43,8 +43,8 @@ from threadpoolctl import threadpool_limits
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import solvers  # noqa: E402
-from bench.robots import puma560  # noqa: E402
-from bench.scenarios import paper_transport, random_team  # noqa: E402
+from bench.world.robots import puma560  # noqa: E402
+from bench.scenarios.registry import paper_transport, random_team  # noqa: E402
 from solvers import _team_kernels as team  # noqa: E402
 from solvers.base import WarmStart  # noqa: E402
 from solvers.problem import CoopQP, speed_bounds  # noqa: E402

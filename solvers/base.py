@@ -63,7 +63,7 @@ class Result:
     the QP into the backend's input. `previous` holds (x, y, z_box) of the warm-start answer
     this solve began from, so the next solve knows the two last answers (`WarmStart`).
     x is finite and of the QP's size whenever it is not None (the keep rule of
-    `Solver.finish`); y and z_box have the right sizes but may hold NaN: `bench.metrics`
+    `Solver.finish`); y and z_box have the right sizes but may hold NaN: `bench.measure.metrics`
     and `WarmStart` check them before use.
     """
 

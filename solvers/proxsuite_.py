@@ -47,7 +47,7 @@ from solvers.base import (
 from solvers.problem import CoopQP
 
 _OUT = proxqp.QPSolverOutput
-#: ProxQP's outcome -> ours (bench.metrics STATUSES); shared by every ProxQP solver here.
+#: ProxQP's outcome -> ours (bench.measure.metrics STATUSES); shared by every ProxQP solver here.
 STATUS = {
     _OUT.PROXQP_SOLVED: "optimal",
     _OUT.PROXQP_MAX_ITER_REACHED: "max_iter",

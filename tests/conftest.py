@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import solvers
-from bench.generator import ProblemItem, ProblemSet
+from bench.problems.generator import ProblemItem, ProblemSet
 from solvers.base import Outcome, Result, Solver
 from solvers.problem import CoopQP, speed_bounds
 
@@ -44,7 +44,7 @@ def unbounded(qp: CoopQP) -> tuple[np.ndarray, np.ndarray]:
 
 def tiny_set(label: str, count: int = 3, k: int = 1, infeasible_last: bool = False) -> ProblemSet:
     """`count` tiny QPs with exact answers (the last one infeasible on request); item j keeps
-    the QPs of steps j - 2 and j - 1 as its history, as bench.generator does."""
+    the QPs of steps j - 2 and j - 1 as its history, as bench.problems.generator does."""
     qps = [tiny_qp(0.2 + 0.1 * j, v=100.0 if infeasible_last and j == count - 1 else 1.0, k=k)
            for j in range(count)]
     items = []
@@ -208,7 +208,7 @@ def doubles():
 @pytest.fixture(scope="module")
 def small_set() -> ProblemSet:
     """Three QPs of a one-arm random team (m = 4) along its path, with exact answers."""
-    from bench import generator
+    from bench.problems import generator
 
     return generator.problem_set("random", k=1, m=4, count=3, period_s=0.01)
 
@@ -216,7 +216,7 @@ def small_set() -> ProblemSet:
 @pytest.fixture
 def small_grid(monkeypatch, small_set, doubles):
     """Every grid cell is `small_set`, and the test doubles are registered."""
-    from bench import sets
+    from bench.run import recipes as sets
 
     monkeypatch.setattr(sets, "build_set", lambda spec, cfg: small_set)
     yield

@@ -2,7 +2,7 @@
 
 Problems: random teams built here (several k, m and n; heterogeneous m; bounds inactive,
 active, and infeasible v_d) and, once it is committed, the fixed `agreement_set()` of
-bench/generator.py. The network solvers ("dualnet*") are tested to their own tolerance in
+bench/problems/generator.py. The network solvers ("dualnet*") are tested to their own tolerance in
 their own tests; "exact" is the reference; "pinv" is checked for what it claims.
 
 - `high`: found, and |x - x*|_inf <= 1e-6. Where x* is degenerate (a joint at its bound with
@@ -32,8 +32,8 @@ import numpy as np
 import pytest
 
 import solvers
-from bench import check
-from bench.metrics import evaluate, x_tolerance
+from bench.analysis import check
+from bench.measure.metrics import evaluate, x_tolerance
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP
 
@@ -77,9 +77,9 @@ def _random_set() -> list[Problem]:
 
 
 def _agreement_set() -> list[Problem]:
-    generator = pytest.importorskip("bench.generator")
+    generator = pytest.importorskip("bench.problems.generator")
     if not hasattr(generator, "agreement_set"):
-        pytest.skip("bench.generator has no agreement_set() yet")
+        pytest.skip("bench.problems.generator has no agreement_set() yet")
     try:
         items = generator.agreement_set()
     except FileNotFoundError as exc:

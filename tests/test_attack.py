@@ -18,7 +18,14 @@ import pytest
 from conftest import Exact, exact_answer
 
 import solvers
-from bench import cli, executor, generator, isolate, plan, runner, sets, store
+from bench.cli import main as cli
+from bench.run import executor
+from bench.problems import generator
+from bench.measure import isolate
+from bench.run import config as plan
+from bench.run import runner
+from bench.run import recipes as sets
+from bench.run import store
 from solvers.base import Result
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -245,7 +252,7 @@ def test_bad_result_fields_and_system_exit_are_error_rows_and_the_run_goes_on(tm
 
 
 def test_an_honest_result_passes_the_field_check():
-    from bench.timing import checked
+    from bench.measure.timing import checked
 
     qp = generator.problem_set("random", k=1, m=4, count=1, period_s=0.01)[0].qp
     honest = exact_answer(qp)
@@ -333,7 +340,7 @@ def test_an_unusable_out_folder_is_one_line(tmp_path, capsys, monkeypatch, targe
             "reproduce": ["reproduce", "--quick", "--jobs", "1", "--out", out]}[command]
     called = []
     if command == "reproduce":
-        from bench import reproduce
+        from bench.paper import reproduce
 
         monkeypatch.setattr(reproduce, "reproduce", lambda *a, **kw: called.append(a))
     one_line_error(*main(argv, capsys))
@@ -486,7 +493,9 @@ import sys, time
 sys.path.insert(0, {tests!r})
 import solvers
 from conftest import Exact, exact_answer, same
-from bench import cli, generator, sets
+from bench.cli import main as cli
+from bench.problems import generator
+from bench.run import recipes as sets
 
 class Hangs(Exact):
     name = "t-hang"
@@ -613,7 +622,7 @@ def test_a_hung_warm_up_skips_its_job_and_later_ones_wait_one_call(tmp_path, mon
 # --- cached sets ----------------------------------------------------------------------------
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
-    """bench.sets with a fresh cache folder and its real build_set."""
+    """bench.run.recipes with a fresh cache folder and its real build_set."""
     monkeypatch.setenv("DUALNET_BENCH_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(sets, "build_set", REAL_BUILD)
     return sets

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 import solvers
-from bench import check, metrics
-from bench.generator import agreement_set
+from bench.analysis import check
+from bench.measure import metrics
+from bench.problems.generator import agreement_set
 from solvers import _team_kernels as team
 from solvers.base import Result, Solver, Tolerance, get_preset
 from solvers.dualnet import DualNet

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import solvers
-from bench import metrics
+from bench.measure import metrics
 from solvers import _dualnet_kernels as kernels
 from solvers import _team_kernels as team_kernels
 from solvers.base import Result

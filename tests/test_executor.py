@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from conftest import Aborts, tiny_set
 
-from bench import plan
-from bench.executor import Dask, Local, make_executor
-from bench.plan import GridConfig
+from bench.run import config as plan
+from bench.run.executor import Dask, Local, make_executor
+from bench.run.config import GridConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Columns that hold times or the machine: everything else must match between executors.
@@ -102,7 +102,7 @@ def test_a_worker_that_dies_gives_error_rows_and_the_run_goes_on(doubles):
 
 
 def test_an_unreachable_scheduler_is_one_line_and_exit_2_within_10_s(tmp_path):
-    cmd = [sys.executable, "-m", "bench.cli", "run", "--quick", "--scheduler",
+    cmd = [sys.executable, "-m", "bench.cli.main", "run", "--quick", "--scheduler",
            "tcp://127.0.0.1:9", "--out", str(tmp_path / "out")]
     t0 = time.perf_counter()
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=60)
@@ -114,7 +114,7 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2_within_10_s(tmp_path):
 
 
 def test_workers_and_scheduler_together_are_refused(capsys):
-    from bench import cli
+    from bench.cli import main as cli
 
     assert cli.main(["run", "--quick", "--workers", "2", "--scheduler", "tcp://x:1"]) == 2
     assert "give one of the two" in capsys.readouterr().err
@@ -122,7 +122,7 @@ def test_workers_and_scheduler_together_are_refused(capsys):
 
 CLUSTER_SCRIPT = """
 import os, re, sys, time
-import bench.executor as ex
+import bench.run.executor as ex
 
 if __name__ == "__main__":
     if sys.argv[1] == "bare":  # the near miss: workers without PR_SET_PDEATHSIG

@@ -1,4 +1,4 @@
-"""bench.export: qpsolvers Problem files that load back equal, and a qpbenchmark test-set module."""
+"""bench.problems.export: qpsolvers Problem files that load back equal, and a qpbenchmark test-set module."""
 
 from __future__ import annotations
 
@@ -12,13 +12,13 @@ import pytest
 import qpsolvers
 from conftest import random_qp
 
-from bench.export import class_name_for, export_problem_set, file_stem
+from bench.problems.export import class_name_for, export_problem_set, file_stem
 from solvers.problem import CoopQP
 
 
 @dataclass
 class _Item:
-    """Test data shaped like bench.generator.ProblemItem (no exact solution needed here)."""
+    """Test data shaped like bench.problems.generator.ProblemItem (no exact solution needed here)."""
 
     name: str
     qp: CoopQP
@@ -131,7 +131,7 @@ def test_parquet_test_set_reads_back_pose_tasks(tmp_path: Path) -> None:
     """n = 6 per-arm targets (a real-robot set) and shared n = 3 ones, read back equal."""
     import pandas as pd
 
-    from bench.generator import problem_set
+    from bench.problems.generator import problem_set
 
     items = list(problem_set("pandas_tray", period_s=0.05, count=2)) + _items()
     done = export_problem_set(items, tmp_path, module_name="pose_set")

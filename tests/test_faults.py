@@ -12,8 +12,13 @@ import pytest
 from conftest import Exact, exact_answer
 
 import solvers
-from bench import cli, isolate, report, runner, sets, store
-from bench.plan import GridConfig
+from bench.cli import main as cli
+from bench.measure import isolate
+from bench.analysis import report
+from bench.run import runner
+from bench.run import recipes as sets
+from bench.run import store
+from bench.run.config import GridConfig
 
 pytestmark = pytest.mark.usefixtures("small_grid")
 

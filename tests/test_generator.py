@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from bench.generator import ProblemSet, agreement_set, problem_set
-from bench.robots import puma560, serial_arm
+from bench.problems.generator import ProblemSet, agreement_set, problem_set
+from bench.world.robots import puma560, serial_arm
 from solvers.problem import CoopQP, speed_bounds
 
 
@@ -208,7 +208,7 @@ def test_agreement_set_is_exact_and_varied():
 
 
 def test_cli_problems(capsys, tmp_path, monkeypatch):
-    from bench.cli import main
+    from bench.cli.main import main
 
     monkeypatch.setenv("DUALNET_BENCH_CACHE", str(tmp_path / "cache"))
 

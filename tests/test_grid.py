@@ -8,8 +8,14 @@ import re
 import numpy as np
 import pytest
 
-from bench import budget, generator, plan, sets
-from bench.scenarios import make_scenario
+from bench.problems import budget
+
+from bench.problems import generator
+
+from bench.run import config as plan
+
+from bench.run import recipes as sets
+from bench.scenarios.registry import make_scenario
 
 
 def weakly_active(item: generator.ProblemItem, rel: float = 1e-9, mult: float = 1e-9) -> int:

@@ -1,4 +1,4 @@
-"""bench.memory.peak_memory: one solve's peak resident memory above its start, or NaN."""
+"""bench.measure.memory.peak_memory: one solve's peak resident memory above its start, or NaN."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from bench import memory
+from bench.measure import memory
 
 MB = 1e6
 linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="needs /proc (Linux)")

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bench import metrics
+from bench.measure import metrics
 from solvers.base import Result
 from solvers.problem import CoopQP
 

@@ -8,12 +8,14 @@ import pinocchio as pin
 import pytest
 
 import solvers
-from bench import cli, generator, robot_scenarios
-from bench.plan import GridConfig, SetSpec
-from bench.reproduce_robots import STATED, meets
-from bench.robot_models import robots_dir
-from bench.scenarios import make_scenario
-from bench.simulate import simulate_sampled
+from bench.cli import main as cli
+from bench.problems import generator
+from bench.scenarios import robots as robot_scenarios
+from bench.run.config import GridConfig, SetSpec
+from bench.paper.robots import STATED, meets
+from bench.world.models import robots_dir
+from bench.scenarios.registry import make_scenario
+from bench.paper.simulate import simulate_sampled
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP
 
@@ -204,7 +206,7 @@ def test_a_users_urdf_reaches_problems(capsys):
         assert cli.main(["problems", "--urdf", str(ur5), "--frame", "tool0", "--count", "2"]) == 0
         assert "urdf-k2-seed0: 2 problems, k = 2, m = (6, 6)" in capsys.readouterr().out
     finally:
-        from bench import scenarios
+        from bench.scenarios import registry as scenarios
 
         scenarios.unregister(robot_scenarios.URDF_SCENARIO)
 
@@ -227,6 +229,6 @@ def test_bad_urdf_input_is_one_line_and_exit_2(tmp_path, capsys, case, words, co
     if command != "problems":
         argv += ["--out", str(tmp_path / "out")]
     _fails(capsys, argv, words)
-    from bench import scenarios
+    from bench.scenarios import registry as scenarios
 
     assert robot_scenarios.URDF_SCENARIO not in scenarios.names()  # nothing half-registered

@@ -6,8 +6,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from bench.poses import LinePath, PosePath, grasp_offsets, grasp_poses, grasp_targets
-from bench.trajectories import CirclePath, SquarePath
+from bench.world.poses import LinePath, PosePath, grasp_offsets, grasp_poses, grasp_targets
+from bench.world.trajectories import CirclePath, SquarePath
 from solvers.problem import CoopQP
 
 GRASPS = np.array([[0.25, 0.1, 0.0], [-0.25, 0.1, 0.02], [0.0, -0.3, 0.05]])

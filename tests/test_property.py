@@ -1,6 +1,6 @@
 """Property: on random QPs (5), feasible or not, every available solver either
 returns an answer that satisfies the KKT conditions (6) at its preset, checked from x by
-bench.metrics, or reports a failure (found False); never an uncaught exception, never a claimed
+bench.measure.metrics, or reports a failure (found False); never an uncaught exception, never a claimed
 solution of an infeasible QP (judged by the exact reference)."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import solvers
-from bench import metrics
-from bench.check import BASELINES
+from bench.measure import metrics
+from bench.analysis.check import BASELINES
 from solvers.base import STATUSES, Result
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP

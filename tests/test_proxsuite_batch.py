@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import solvers
-from bench.metrics import evaluate
+from bench.measure.metrics import evaluate
 from solvers.base import Result
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP
@@ -27,7 +27,7 @@ def test_registered():
 
 
 def test_high_matches_exact_on_the_agreement_set():
-    generator = pytest.importorskip("bench.generator")
+    generator = pytest.importorskip("bench.problems.generator")
     solver = solvers.make(NAME, "high")
     items = generator.agreement_set()
     infeasible = 0

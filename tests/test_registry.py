@@ -195,7 +195,7 @@ def test_pinv_says_when_clipping_breaks_the_task():
 @pytest.mark.parametrize("preset", ["mid", "high"])
 def test_decentralised_proxsuite_meets_the_team_duality_gap(preset):
     # the team's gap is the sum of the k modules' gaps: each module must check eps/k
-    from bench.metrics import evaluate
+    from bench.measure.metrics import evaluate
 
     qp = _qp(scale=1.5, seed=2, ms=(6,) * 32)  # feasible, 4 bounds active
     result = solvers.make("proxsuite-modules", preset).solve(qp)

@@ -1,4 +1,4 @@
-"""bench.report: titled tables, intervals, two shifts, feasible/infeasible success apart, the
+"""bench.analysis.report: titled tables, intervals, two shifts, feasible/infeasible success apart, the
 timing columns, host groups, warnings on NaN runtimes and duplicates, refusal of a wrong CSV.
 
 The results here are hand-made TEST DATA (not measurements): a k sweep at m = 6 and an m sweep
@@ -15,9 +15,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import report
-from bench.report import load_results, performance_profile, sgm_table, write_report
-from bench.store import COLUMNS
+from bench.analysis import report
+from bench.analysis.report import load_results, performance_profile, sgm_table, write_report
+from bench.run.store import COLUMNS
 
 
 def _row(problem: str, solver: str, preset: str, mode: str, k: int, m: str, t: float,
@@ -257,7 +257,7 @@ def test_missing_results_are_refused(tmp_path: Path) -> None:
 
 
 def test_cli_report_errors_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from bench.cli import main
+    from bench.cli.main import main
 
     assert main(["report", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err.strip()
@@ -270,7 +270,7 @@ def _csv(folder: Path, rows: list[dict]) -> Path:
 
 
 def test_precision_sweep_feeds_the_report(tmp_path: Path) -> None:
-    from bench import precision
+    from bench.analysis import precision
 
     df = precision.sweep(["dualnet", "exact"], tolerances=(1e-2, 1e-6), teams=(1,), count=2,
                          repeats=1)

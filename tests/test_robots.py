@@ -8,8 +8,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from bench import robot_models
-from bench.robots import (
+from bench.world import models as robot_models
+from bench.world.robots import (
     PUMA560_DH,
     bimanual,
     catalog,
@@ -413,5 +413,5 @@ def test_require_joints():
 
 
 def dh_two():
-    from bench.robots import dh_arm
+    from bench.world.robots import dh_arm
     return dh_arm([(0.3, 0.0, 0.0), (0.3, 0.0, 0.0)], [(-3.0, 3.0)] * 2)

@@ -16,9 +16,18 @@ import pytest
 import qpsolvers
 
 import solvers
-from bench import cli, generator, metrics, plan, report, runner, scenarios, sets, simulate, store
-from bench.generator import ProblemItem, ProblemSet
-from bench.robots import dh_arm, from_urdf, puma560, serial_arm
+from bench.cli import main as cli
+from bench.problems import generator
+from bench.measure import metrics
+from bench.run import config as plan
+from bench.analysis import report
+from bench.run import runner
+from bench.scenarios import registry as scenarios
+from bench.run import recipes as sets
+from bench.paper import simulate
+from bench.run import store
+from bench.problems.generator import ProblemItem, ProblemSet
+from bench.world.robots import dh_arm, from_urdf, puma560, serial_arm
 from solvers.base import STATUSES
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP
@@ -196,7 +205,7 @@ def test_simulate_sampled_rejects_bad_input(transport, kw, words):
 
 
 def test_simulate_wants_a_scenario():
-    with pytest.raises(ValueError, match="scenario must be a bench.scenarios.Scenario"):
+    with pytest.raises(ValueError, match="scenario must be a bench.scenarios.registry.Scenario"):
         simulate.simulate_network("transport", duration_s=0.01)
 
 

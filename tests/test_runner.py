@@ -12,9 +12,15 @@ import pytest
 from conftest import Interrupts, MinNorm, Sleeps, same, tiny_qp, tiny_set, unbounded
 
 import solvers
-from bench import cli, memory, plan, runner, scenarios, sets, store
-from bench.plan import GridConfig, SetSpec
-from bench.timing import Repeats, timed_solve
+from bench.cli import main as cli
+from bench.measure import memory
+from bench.run import config as plan
+from bench.run import runner
+from bench.scenarios import registry as scenarios
+from bench.run import recipes as sets
+from bench.run import store
+from bench.run.config import GridConfig, SetSpec
+from bench.measure.timing import Repeats, timed_solve
 
 #: The schema every results CSV has, in this order (report and store agree on it).
 SCHEMA = (
@@ -251,9 +257,9 @@ def test_cli_run_and_user_errors(tmp_path, capsys):
 
 
 def test_check_agreement_passes_and_flags_disagreement(monkeypatch, capsys):
-    import bench.generator
+    import bench.problems.generator
 
-    monkeypatch.setattr(bench.generator, "agreement_set",
+    monkeypatch.setattr(bench.problems.generator, "agreement_set",
                         lambda: tiny_set("agree", 3, k=2, infeasible_last=True))
     assert cli.main(["check", "--solvers", "t-exact"]) == 0
     assert cli.main(["check", "--solvers", "t-exact,null"]) == 1
@@ -304,7 +310,7 @@ def test_build_set_caches_by_parameters(tmp_path, monkeypatch):
 def test_default_sets_have_active_bounds_that_pinv_misses():
     """The default transport set (eta tightened) has an active bound; pinv, which ignores the
     bounds, is then unsuccessful there; the singular set is near-singular."""
-    from bench import metrics
+    from bench.measure import metrics
 
     pset = REAL_BUILD_SET(SetSpec("transport"), GridConfig(count=3, cache=False))
     active = [it for it in pset if it.feasible and it.active().any()]
@@ -335,8 +341,8 @@ def test_a_job_travels_alone_and_gives_the_same_rows(tmp_path):
     rows the run wrote."""
     import pickle
 
-    from bench.executor import run_job
-    from bench.timing import InProcess
+    from bench.run.executor import run_job
+    from bench.measure.timing import InProcess
 
     config = cfg(solvers=("t-minnorm",), modes=("warm",))
     runner.run(config, tmp_path)

@@ -6,8 +6,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import generator, report_scale, scale, scenarios
-from bench.plan import GridConfig
+from bench.problems import generator
+
+from bench.analysis import scale as report_scale
+
+from bench.run import scale
+
+from bench.scenarios import registry as scenarios
+from bench.run.config import GridConfig
 from solvers.exact import solve_module, solve_modules
 
 

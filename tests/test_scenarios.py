@@ -6,10 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench import cli, scenarios, sets
-from bench.plan import GridConfig, SetSpec
-from bench.robots import inverse_kinematics, puma560
-from bench.scenarios import (
+from bench.cli import main as cli
+
+from bench.scenarios import registry as scenarios
+
+from bench.run import recipes as sets
+from bench.run.config import GridConfig, SetSpec
+from bench.world.robots import inverse_kinematics, puma560
+from bench.scenarios.registry import (
     Entry,
     Scenario,
     make_scenario,
@@ -17,7 +21,7 @@ from bench.scenarios import (
     paper_transport,
     random_team,
 )
-from bench.trajectories import CirclePath
+from bench.world.trajectories import CirclePath
 from solvers.problem import CoopQP, speed_bounds
 
 CASES = [lambda: paper_transport(), lambda: paper_tracking(),
@@ -166,8 +170,8 @@ def test_a_registered_scenario_reaches_the_cli_the_grid_and_the_generator(solo, 
     params = sets.set_params(SetSpec("solo"), GridConfig())
     assert params["kind"] == "plain" and params["period_s"] == 0.02  # the entry's data
     pset = sets.build_set(SetSpec("solo"), GridConfig(count=3, cache=False))
-    # the grid's sets: every item with its speed budget (bench.budget), named by it
-    from bench.budget import BUDGET
+    # the grid's sets: every item with its speed budget (bench.problems.budget), named by it
+    from bench.problems.budget import BUDGET
 
     assert [it.name.rsplit("-", 1)[0] for it in pset] == [f"solo-k1-m6-b{BUDGET:g}"] * 3
     assert all(it.feasible for it in pset) and len(pset[2].history) == 2

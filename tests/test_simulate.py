@@ -1,4 +1,4 @@
-"""Closed-loop reproduction of Sections 5.1 and 5.2 (bench.simulate, bench.reproduce).
+"""Closed-loop reproduction of Sections 5.1 and 5.2 (bench.paper.simulate, bench.paper.reproduce).
 
 The continuous-time network (eq. 14) runs both full tasks here (about 2 s each with Radau), so
 the paper's bounds are asserted on the paper's horizons, not a shortened one.
@@ -17,8 +17,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import reproduce
-from bench.reproduce import (
+from bench.paper import reproduce
+from bench.paper.reproduce import (
     CLAIMS,
     EPS_SWEEP,
     NETWORK_OPTIONS,
@@ -30,8 +30,8 @@ from bench.reproduce import (
     settled,
     summarize,
 )
-from bench.scenarios import paper_tracking, paper_transport
-from bench.simulate import simulate_network, simulate_sampled
+from bench.scenarios.registry import paper_tracking, paper_transport
+from bench.paper.simulate import simulate_network, simulate_sampled
 from solvers import available, register, unregister
 from solvers.base import Outcome, Solver
 from solvers.exact import exact_solve
@@ -271,7 +271,7 @@ def test_reproduce_quick_writes_tables_and_figures(tmp_path):
 def test_network_on_a_pose_task_tracks_position_and_orientation():
     """Eq. 14 with n = 6 modules: the hands follow their grasp frames; per-grasp feedback
     (d e_i / d theta_i = -J_i in the integrator's Jacobian) cuts the lag."""
-    from bench.scenarios import make_scenario
+    from bench.scenarios.registry import make_scenario
 
     sc = make_scenario("pandas_tray")
     plain = simulate_network(sc, duration_s=1.0)
@@ -340,7 +340,7 @@ pytestmark_linux = pytest.mark.skipif(not sys.platform.startswith("linux"),
 
 POOL_SCRIPT = """
 import multiprocessing, os, sys, time
-from bench.reproduce import _die_with_parent
+from bench.paper.reproduce import _die_with_parent
 
 def nap(_):
     time.sleep(120)
@@ -375,7 +375,7 @@ def test_pool_workers_die_with_their_parent(tmp_path, guarded):
 def test_reproduce_leaves_no_worker_behind(tmp_path, sig):
     """`dualnet-bench reproduce --quick` killed (SIGKILL) or terminated (SIGTERM, handled as
     Ctrl-C) mid-run: 5 s later none of its processes remains."""
-    cmd = [sys.executable, "-m", "bench.cli", "reproduce", "--quick", "--solvers", "exact",
+    cmd = [sys.executable, "-m", "bench.cli.main", "reproduce", "--quick", "--solvers", "exact",
            "--jobs", "2", "--out", str(tmp_path / "out")]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     kids = _wait_for_children(proc, 2)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import solvers
-from bench import isolate
+from bench.measure import isolate
 from solvers.base import COLD as _COLD
 from solvers.base import Solver
 from solvers.problem import CoopQP
@@ -128,10 +128,12 @@ class Recorder(Solver):
 
 @pytest.mark.parametrize("isolated", [False, True])
 def test_runner_passes_its_limit_to_the_solver(isolated, tmp_path):
-    """Through the public run path (bench.runner.run on a one-QP grid): every row solved."""
+    """Through the public run path (bench.run.runner.run on a one-QP grid): every row solved."""
     import csv
 
-    from bench import plan, runner
+    from bench.run import config as plan
+
+    from bench.run import runner
 
     solvers.register(Recorder.name, Recorder)
     Recorder.seen = []

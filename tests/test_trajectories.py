@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.trajectories import CirclePath, SquarePath, rot_y
+from bench.world.trajectories import CirclePath, SquarePath, rot_y
 
 
 def _fd(path, t, h=1e-6):

@@ -1,0 +1,1 @@
+"""Reading runs back: results, the report and its plots and tables, the check, precision."""

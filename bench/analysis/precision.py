@@ -1,0 +1,150 @@
+"""Work-precision diagrams: per solver, a tolerance sweep, achieved accuracy against time.
+
+Each solver is made at tolerances from 1e-2 to 1e-10 (`solvers.base.Tolerance`, not a preset)
+and solves a few random teams (m = 6) at k = 1, 8 and 64. The accuracy is the largest of the
+three KKT residuals of eq. (6), recomputed by `bench.measure.metrics` from the returned x (the
+solver's duals where they fit), never the solver's own report; the time is the median per-call
+wall time of the timed region (`Result.runtime`) over repeated cold calls after one untimed
+warm-up call (compilation, workspace set-up for the shape).
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from threadpoolctl import threadpool_limits
+
+import solvers
+from bench.measure import metrics
+from bench.analysis.plots import line_styles, plot_precision
+from bench.analysis.tables import fmt, markdown_table
+from bench.measure.timing import cpu_model
+from solvers.base import Tolerance
+
+CSV_NAME = "precision.csv"
+TOLERANCES = (1e-2, 1e-4, 1e-6, 1e-8, 1e-10)
+TEAMS = (1, 8, 64)
+JOINTS = 6
+PROBLEMS = 3
+REPEATS = 5
+#: Left out of the default sweep for their time (the ODE network, the numpy reference, the
+#: modelling layer, the qpsolvers path); name them to sweep them.
+SLOW = ("dualnet-ode", "dualnet-numpy", "cvxpy")
+COLUMNS = ("solver", "k", "m", "tolerance", "problem", "kkt", "primal_residual",
+           "dual_residual", "duality_gap", "runtime", "repeats", "status", "found", "host",
+           "cpu")
+
+
+def default_solvers() -> list[str]:
+    """The available solvers but the slow ones (SLOW and every `qpsolvers:` path)."""
+    return [s for s in solvers.available() if s not in SLOW and not s.startswith("qpsolvers:")]
+
+
+def problems(k: int, count: int = PROBLEMS, seed: int = 0) -> list:
+    """The feasible items of a random-team benchmark set of k arms with JOINTS joints."""
+    from bench.problems.generator import benchmark_set
+
+    return [it for it in benchmark_set("random", k=k, m=JOINTS, seed=seed, count=count)
+            if it.feasible]
+
+
+def measure(name: str, tol: float, item, repeats: int = REPEATS) -> dict:
+    """One solver at tolerance `tol` on one item: the median Result.runtime of `repeats` cold
+    calls (after an untimed one) and the achieved residuals of the last."""
+    tolerance = Tolerance(f"tol{tol:g}", tol)
+    solver = solvers.make(name, tolerance)
+    solver.solve(item.qp, None)  # untimed: compilation, workspace for the shape
+    times, result = [], None
+    for _ in range(repeats):
+        result = solver.solve(item.qp, None)
+        times.append(result.runtime)
+    m = metrics.evaluate(item.qp, result, item.solution, tolerance)
+    finite = [t for t in times if math.isfinite(t)]
+    return {"solver": name, "k": item.qp.k, "m": JOINTS, "tolerance": tol,
+            "problem": item.name, "kkt": metrics.max_kkt(m),
+            "primal_residual": m.primal_residual, "dual_residual": m.dual_residual,
+            "duality_gap": m.duality_gap,
+            "runtime": float(np.median(finite)) if finite else math.nan, "repeats": repeats,
+            "status": result.status, "found": bool(result.found), "host": platform.node(),
+            "cpu": cpu_model()}
+
+
+def sweep(names: Sequence[str] | None = None, tolerances: Sequence[float] = TOLERANCES,
+          teams: Sequence[int] = TEAMS, count: int = PROBLEMS, repeats: int = REPEATS,
+          seed: int = 0, progress: Callable[[str], None] | None = None) -> pd.DataFrame:
+    """Every solver x tolerance x team x problem, one row each (COLUMNS), BLAS on one thread.
+
+    Raises:
+        ValueError: an unknown solver, a tolerance outside (0, 1), or no team or tolerance.
+    """
+    chosen = default_solvers() if names is None else solvers.check_names(list(names))
+    bad = [t for t in tolerances if not 0 < t < 1]
+    if bad or not tolerances or not teams:
+        raise ValueError(f"tolerances must be numbers in (0, 1) and teams non-empty, got "
+                         f"tolerances {list(tolerances)} and teams {list(teams)}.")
+    rows = []
+    with threadpool_limits(1):
+        for k in teams:
+            items = problems(k, count, seed)
+            for name in chosen:
+                if progress:
+                    progress(f"k = {k}: {name}")
+                for tol in tolerances:
+                    rows += [measure(name, tol, item, repeats) for item in items]
+    return pd.DataFrame(rows, columns=list(COLUMNS))
+
+
+def run(out: str | Path, **kw) -> Path:
+    """The sweep written to `out`/precision.csv (beside a results CSV, the report shows it)."""
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / CSV_NAME
+    sweep(**kw).to_csv(path, index=False)
+    return path
+
+
+# --- the report's section ---------------------------------------------------------------------
+def load(path: str | Path) -> pd.DataFrame:
+    """A precision CSV, refusing one that lacks any of COLUMNS (named)."""
+    df = pd.read_csv(path, dtype={"host": str, "cpu": str})
+    missing = [c for c in COLUMNS if c not in df.columns]
+    if missing:
+        raise ValueError(f"{path} is not a work-precision sweep: it lacks the column(s) "
+                         f"{', '.join(missing)}.")
+    return df
+
+
+def summary(df: pd.DataFrame) -> pd.DataFrame:
+    """Per solver, k and tolerance: the median per-call time (µs) and median achieved max
+    KKT residual over the problems, and how many reached the tolerance asked."""
+    g = df.assign(met=df["kkt"] <= df["tolerance"]).groupby(["solver", "k", "tolerance"])
+    out = pd.DataFrame({"runtime [µs]": g["runtime"].median() * 1e6,
+                        "max KKT residual": g["kkt"].median(),
+                        "reached": g["met"].sum().astype(int).astype(str) + "/" +
+                        g["met"].size().astype(str)})
+    return out.reset_index().sort_values(["k", "solver", "tolerance"], ascending=[True, True,
+                                                                                  False])
+
+
+def report_section(path: Path, folder: Path) -> str:
+    """Markdown: the work-precision plot (one panel per k) and the summary table."""
+    df = load(path)
+    lines = ["## Work-precision diagrams\n",
+             f"From `{path.name}`: {df['solver'].nunique()} solvers at tolerances "
+             f"{', '.join(f'{t:g}' for t in sorted(df['tolerance'].unique(), reverse=True))}, "
+             f"k = {', '.join(str(k) for k in sorted(df['k'].unique()))}, m = "
+             f"{', '.join(str(m) for m in sorted(df['m'].unique()))}; "
+             f"host(s) {', '.join(sorted(set(df['host'].astype(str))))}. Achieved max KKT "
+             "residual (eq. 6, recomputed from x) against the median per-call time of the "
+             "timed region, cold calls; medians over the problems.\n"]
+    if plot_precision(df, folder / "precision.png", line_styles(df["solver"])):
+        lines.append("![Work-precision diagrams](precision.png)\n")
+    table = summary(df).set_index("solver")
+    lines.append(f"**Work-precision points (median over problems)**\n\n"
+                 f"{markdown_table(table, fmt=lambda v: fmt(v, 3), index_name='solver')}\n")
+    return "\n".join(lines)

@@ -1,0 +1,5 @@
+"""`python -m bench.cli.main`: the same entry point as `dualnet-bench`."""
+
+from bench.cli.main import main
+
+raise SystemExit(main())

@@ -1,0 +1,313 @@
+"""The measuring subcommands of `dualnet-bench`: run (the grid), check (agreement), report,
+precision (the work-precision sweep) and reproduce (the paper's closed loop)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from bench.cli.args import (
+    UserError,
+    int_list,
+    joints_list,
+    non_negative_float,
+    non_negative_int,
+    period_ms,
+    positive_float,
+    positive_int,
+    scenario_names,
+    str_list,
+)
+from bench.cli.robots import add_urdf_flags, urdf_entry
+
+
+# --- run, check -------------------------------------------------------------------------------
+def add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the benchmark grid and write results.csv + meta.json",
+                       description="Run scenario x k x m x solver x preset x mode. With no "
+                       "flags: the default grid (both paper tasks, k sweep at m = 6, m sweep "
+                       "at k = 2, every solver, presets low/mid/high, cold and warm).")
+    p.add_argument("--quick", action="store_true", help="a small subset for CI (~30 s)")
+    p.add_argument("--grid", choices=["scale"], help="a named grid: scale = random teams of "
+                   "7-joint arms at k = 1..1024, warm, mid, the solvers that fit each k "
+                   "(bench.run.scale; about 10 min on 2 cores); other flags refine it")
+    p.add_argument("--config", help="TOML file whose keys are GridConfig fields")
+    p.add_argument("--scenario", type=str_list,
+                   help=f"comma-separated: {','.join(scenario_names())}")
+    p.add_argument("--k", type=int_list, help="arms for the random teams, e.g. 1,2,4")
+    p.add_argument("--m", type=joints_list, help="joints per arm for the random teams, e.g. "
+                   "6,7 or 4_6_7 for a mixed team")
+    p.add_argument("--solvers", type=str_list, help="comma-separated solver names")
+    p.add_argument("--presets", type=str_list, help="comma-separated: low,mid,high")
+    p.add_argument("--modes", type=str_list, help="comma-separated: cold,warm")
+    p.add_argument("--repeats", type=positive_int, help="fewest timed calls per problem "
+                   "(more until they add up to --target-time-s, at most 1000)")
+    p.add_argument("--target-time-s", type=non_negative_float, help="measured time the timed "
+                   "calls of a problem add up to (default 0.001; 0: exactly --repeats calls)")
+    p.add_argument("--count", type=positive_int, help="problems per set")
+    p.add_argument("--time-limit-s", "--time-limit", type=positive_float, dest="time_limit_s",
+                   help="seconds per solve; an overrun is recorded as time_limit")
+    p.add_argument("--period-s", type=positive_float, help="sample period of the sets, s "
+                   "(default 0.05 for the benchmark sets, 0.01 with --paper-bounds and for "
+                   "the singular task)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--paper-bounds", action="store_true", default=None, help="the paper's "
+                   "eta = 1 rad/s, items from t = 0 (no bound active on the paper tasks) instead "
+                   "of the benchmark sets (eta tightened so bounds are active, items over a lap)")
+    p.add_argument("--no-cache", action="store_false", dest="cache", default=None,
+                   help="build every problem set afresh instead of reusing the cached copy "
+                   "($DUALNET_BENCH_CACHE, default ~/.cache/dualnet-bench)")
+    p.add_argument("--out", default="results", help="output folder (default: results)")
+    p.add_argument("--resume", action="store_true", help="skip the rows already in the CSV")
+    p.add_argument("--force", action="store_true", help="replace a results CSV that holds "
+                   "rows (without it, a run into such a folder is refused)")
+    p.add_argument("--isolate", action="store_true", help="solve in a worker process: a crash "
+                   "in a backend becomes an error row, an overrun kills the worker")
+    _add_cluster(p, "one worker: this process (no cluster to start; what --quick and CI use)")
+    add_urdf_flags(p)
+    p.set_defaults(func=_cmd_run)
+
+
+
+def _add_cluster(p: argparse.ArgumentParser, default: str) -> None:
+    """--workers and --scheduler: where the independent jobs run (bench.run.executor.Dask)."""
+    p.add_argument("--workers", type=non_negative_int, help="single-threaded Dask worker "
+                   f"processes on this machine (an embedded LocalCluster); default {default}; "
+                   "0: this process")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on the existing Dask cluster "
+                   "whose scheduler is at ADDRESS (e.g. tcp://10.0.0.5:8786)")
+
+
+def _executor(args: argparse.Namespace):
+    """The executor `run` asks for; a scheduler that does not answer is refused here, before
+    any set is built."""
+    from bench.run.executor import make_executor
+
+    if args.scheduler is not None and args.workers:
+        raise UserError("--workers starts a cluster on this machine; an existing cluster "
+                        "(--scheduler) brings its own workers: give one of the two.")
+    return make_executor(args.isolate, args.workers, args.scheduler)
+
+
+def _run_config(args: argparse.Namespace):
+    from dataclasses import replace
+
+    from bench.run import config as plan
+
+    if args.grid and args.quick:
+        raise UserError("--quick and --grid each choose a grid; give one of the two.")
+    if args.grid:
+        from bench.run import scale
+
+        cfg = scale.named_grid(args.grid)
+    else:
+        cfg = plan.quick_config() if args.quick else plan.GridConfig()
+    if args.config:
+        cfg = plan.load_config(args.config, cfg)
+    flags = {"scenarios": args.scenario, "ks": args.k, "ms": args.m, "solvers": args.solvers,
+             "presets": args.presets, "modes": args.modes, "repeats": args.repeats,
+             "target_time_s": args.target_time_s,
+             "count": args.count, "time_limit_s": args.time_limit_s,
+             "period_s": args.period_s, "seed": args.seed, "paper_bounds": args.paper_bounds,
+             "cache": args.cache}
+    given = {key: (tuple(v) if isinstance(v, list) else v) for key, v in flags.items()
+             if v is not None}
+    urdf = urdf_entry(args)
+    if urdf:  # the user's arm: its k sweep at its m; no cache (the key does not hold the file)
+        given.update(scenarios=(urdf.name,), ks=tuple(args.k or (1, 2)), ms=(urdf.m,),
+                     cache=False)
+    return replace(cfg, **given)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from bench.run import runner
+
+    from bench.run import store
+    from bench.run.scale import check_dense
+
+    cfg = _run_config(args)
+    names = cfg.solver_names()
+    sets = cfg.sets()
+    check_dense(cfg)
+    executor = _executor(args)
+    print(f"plan: {len(sets)} problem sets x {len(names)} solvers x {len(cfg.presets)} presets "
+          f"x {len(cfg.modes)} modes, {cfg.count} problems each, >= {cfg.repeats} repeats: "
+          f"~{cfg.planned_solves()} solver calls (the bar's ETA is the estimate)", flush=True)
+    # made once the run holds its folder and lock, so an error before that prints alone
+    bars: list[tqdm] = []
+
+    def start(total: int) -> None:
+        bars.append(tqdm(total=total, unit="job", file=sys.stderr, dynamic_ncols=True))
+
+    def close_bar() -> None:
+        for bar in bars:
+            bar.close()
+
+    try:
+        summary = runner.run(cfg, args.out, resume=args.resume,
+                             progress=lambda n: bars[0].update(n), on_start=start,
+                             isolate=args.isolate, executor=executor, force=args.force)
+    except KeyboardInterrupt:
+        close_bar()
+        csv_path = Path(args.out) / store.CSV_NAME
+        kept = max(0, len(csv_path.read_text().splitlines()) - 1) if csv_path.exists() else 0
+        print(f"interrupted: {kept} finished rows kept in {csv_path}; rerun the same command "
+              "with --resume to complete it.", file=sys.stderr)
+        return 130
+    except BaseException:
+        close_bar()  # the error message gets a line of its own
+        raise
+    close_bar()
+    print(f"wrote {summary.rows} rows ({summary.skipped} already done) to {summary.csv} and "
+          f"{summary.meta} in {summary.wall_s:.1f} s")
+    return 0
+
+
+def add_check(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check", help="every solver at `high`, judged at the preset's "
+                       "tolerance (recomputed KKT residuals, x against the committed exact "
+                       "solutions, bench/data/agreement.npz); exit 1 on disagreement")
+    p.add_argument("--solvers", type=str_list, help="comma-separated solver names (default: all)")
+    p.set_defaults(func=_cmd_check)
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from bench.analysis import check
+
+    if args.solvers == []:  # `--solvers ""` would check nothing and pass
+        raise UserError("--solvers names no solver; give one or more, e.g. --solvers osqp,dualnet.")
+    rows = check.check_agreement(args.solvers)
+    by_solver: dict[str, list] = {}
+    for r in rows:
+        by_solver.setdefault(r.solver, []).append(r)
+    # errors are over the answers a solver claims (found); documented misses are counted apart
+    print(f"{'solver':<24} {'agree':>7} {'known misses':>12} {'max KKT/tol':>12} "
+          f"{'max x error':>12} {'max error/allowed':>18}")
+    for name, rs in by_solver.items():
+        claimed = [r for r in rs if r.feasible and r.found]
+        misses = sum(r.ok and bool(r.reason) for r in rs)
+        ratios = [r.x_error / r.bound for r in claimed if r.bound > 0]
+        print(f"{name:<24} {sum(r.ok for r in rs):>3}/{len(rs):<3} {misses:>12} "
+              f"{max((r.kkt / r.tol for r in claimed), default=float('nan')):>12.2e} "
+              f"{max((r.x_error for r in claimed), default=float('nan')):>12.2e} "
+              f"{max(ratios, default=float('nan')):>18.2e}")
+    for r in rows:
+        if r.ok and r.reason:  # documented: not found, no certificate, or the solver's duals
+            print(f"known miss: {r.solver} on {r.problem} (found={r.found}, status "
+                  f"{r.status}): {r.reason}")
+    bad = [r for r in rows if not r.ok]
+    for r in bad:
+        print(f"DISAGREE {r.solver} on {r.problem}: max KKT residual {r.kkt:.3e} (preset "
+              f"{r.tol:g}, {r.duals} duals), x error {r.x_error:.3e} (allowed {r.bound:.3e}), "
+              f"found={r.found}, status {r.status}: {r.reason}")
+    print(f"{len(rows) - len(bad)}/{len(rows)} agree")
+    return 1 if bad else 0
+
+
+
+# --- report, precision ------------------------------------------------------------------------
+def add_report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="write report.md and PNG plots from a results folder")
+    p.add_argument("dir", nargs="?", default="results",
+                   help="folder holding the results CSV and its meta JSON (default: results)")
+    p.set_defaults(func=_cmd_report)
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from bench.analysis.report import write_report
+
+    print(f"wrote {write_report(args.dir)}")
+    return 0
+
+
+def add_precision(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("precision", help="work-precision sweep: each solver at tolerances "
+                       "1e-2..1e-10 on random teams (k = 1, 8, 64), achieved max KKT residual "
+                       "vs per-call time, into DIR/precision.csv (`report DIR` plots it)")
+    p.add_argument("--out", default="results", help="folder to write into (default: results)")
+    p.add_argument("--solvers", type=str_list, default=None, help="comma-separated solver "
+                   "names (default: all available but dualnet-ode, dualnet-numpy, cvxpy and "
+                   "the qpsolvers: paths)")
+    p.add_argument("--k", type=int_list, default=None, help="team sizes (default 1,8,64)")
+    p.add_argument("--count", type=positive_int, default=None,
+                   help="problems per team size (default 3)")
+    p.set_defaults(func=_cmd_precision)
+
+
+def _cmd_precision(args: argparse.Namespace) -> int:
+    import time
+
+    from bench.analysis import precision
+
+    if args.solvers == []:
+        raise UserError("--solvers names no solver; give one or more, e.g. --solvers osqp,dualnet.")
+    kw = {key: v for key, v in (("names", args.solvers), ("teams", args.k),
+                                ("count", args.count)) if v is not None}
+    t0 = time.perf_counter()
+    path = precision.run(args.out, progress=lambda s: print(s, file=sys.stderr, flush=True), **kw)
+    print(f"wrote {path} in {time.perf_counter() - t0:.0f} s; `dualnet-bench report "
+          f"{args.out}` draws it")
+    return 0
+
+
+
+# --- reproduce --------------------------------------------------------------------------------
+def add_reproduce(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("reproduce", help="Sections 5.1 and 5.2 in closed loop: the paper's "
+                       "figures, its error bounds beside ours, an eps sweep")
+    p.add_argument("--out", default="results/paper", help="output folder (results/paper)")
+    p.add_argument("--solvers", type=str_list, default=None,
+                   help="comma-separated solvers for the sampled-data rows (all available)")
+    p.add_argument("--periods-ms", type=lambda t: [period_ms(x) for x in str_list(t)],
+                   default=[1.0, 10.0], help="control periods in ms (1,10)")
+    p.add_argument("--quick", action="store_true", help="1 s horizons: a smoke test")
+    p.add_argument("--jobs", "--workers", type=positive_int, default=os.cpu_count() or 1,
+                   dest="jobs", help="single-threaded Dask worker processes on this machine "
+                   "for the closed-loop runs (default: one per core; 1: this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on the existing Dask cluster "
+                   "whose scheduler is at ADDRESS (e.g. tcp://10.0.0.5:8786)")
+    add_urdf_flags(p)
+    p.set_defaults(func=_cmd_reproduce)
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from bench.paper import reproduce
+    from bench.run.store import results_dir
+    from solvers import available
+
+    for flag, given in (("--solvers", args.solvers), ("--periods-ms", args.periods_ms)):
+        if given == []:
+            raise UserError(f"{flag} names nothing; give one or more comma-separated values.")
+    results_dir(args.out)  # a folder that cannot be written fails now, not after the runs
+    names = available() if args.solvers is None else args.solvers
+    if urdf_entry(args):  # only the real-robot closed loop, on the user's arm
+        from bench.paper.robots import reproduce_robots
+
+        files = reproduce_robots(args.out, names, args.quick, 1, urdf=(args.urdf, args.frame))
+        print(files[1].read_text())
+        return 0
+    periods = [ms * 1e-3 for ms in args.periods_ms]
+    runs = reproduce.plan(names, periods, args.quick)
+    print(f"{len(runs)} closed-loop runs (the eps sweep among them), then the figures",
+          flush=True)
+    t0 = time.perf_counter()
+    with tqdm(total=len(runs), unit="run", file=sys.stderr, dynamic_ncols=True) as bar:
+        def step(run: reproduce.Run) -> None:
+            bar.set_postfix_str(f"{run.task} {run.label}", refresh=False)
+            bar.update()
+
+        out = reproduce.reproduce(args.out, names, periods, args.quick, args.jobs, step,
+                                  args.scheduler)
+    print((out.files[1]).read_text())
+    print(f"wrote {len(out.files)} files to {args.out} in {time.perf_counter() - t0:.0f} s")
+    return 0
+

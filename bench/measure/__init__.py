@@ -1,0 +1,1 @@
+"""Measuring one solve: the timing protocol, isolation, peak memory, the residuals (metrics)."""

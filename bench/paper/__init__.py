@@ -1,0 +1,1 @@
+"""The paper's simulations: closed loop, reproduction, the real-robot loop, figures."""

@@ -1,0 +1,1 @@
+"""Running a grid: config, recipes, jobs, executor (local or Dask), the CSV store, the runner."""

@@ -1,0 +1,1 @@
+"""The world the QPs come from: robots (Pinocchio, example-robot-data, URDF), trajectories, poses."""
