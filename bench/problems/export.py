@@ -79,8 +79,8 @@ def save_parquet(items: list[_Item], names: list[str], path: Path) -> None:
     try:
         pd.DataFrame(rows).to_parquet(path, engine="pyarrow", index=False)
     except ImportError:
-        raise ValueError("the Parquet export needs pyarrow; install it with "
-                         "`pip install pyarrow`.") from None
+        raise ValueError("the Parquet export needs pyarrow: install the extra with "
+                         "`pip install 'dualnet-bench[parquet]'`.") from None
 
 
 def class_name_for(module_name: str) -> str:

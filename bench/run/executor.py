@@ -21,6 +21,9 @@ from bench.run.config import Job
 from bench.run.store import make_row
 from bench.measure.timing import InProcess, Repeats, SolveSpec, Timing
 
+#: The one line a run on workers gives where the `dask` extra is not installed.
+DASK_MISSING = ("worker processes need Dask: install the extra with "
+                "`pip install 'dualnet-bench[dask]'`, or run in this process.")
 #: Seconds a scheduler given by address has to answer before the run is refused.
 CONNECT_TIMEOUT_S = 5.0
 
@@ -162,8 +165,11 @@ class Dask:
 
     def __init__(self, workers: int = 1, address: str | None = None,
                  isolate: bool = False, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
-        import dask
-        from distributed import Client, LocalCluster
+        try:
+            import dask
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise ValueError(DASK_MISSING) from None
 
         if isinstance(workers, bool) or not (isinstance(workers, int) and workers >= 1):
             raise ValueError(f"workers must be a positive number of processes, got {workers!r}.")
