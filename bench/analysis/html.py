@@ -1,0 +1,123 @@
+"""One self-contained HTML report: headings, paragraphs, sortable tables, plots inline.
+
+No external resource (no script, style sheet, font or image is fetched): plots are embedded as
+base64 PNG data, the table sorting is a few lines of inline script, and every value written
+into the page is HTML-escaped.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from bench.analysis.tables import fmt
+
+__all__ = ["render_html", "write_html", "table_html"]
+
+_STYLE = """
+body{font-family:system-ui,sans-serif;max-width:1300px;margin:1em auto;padding:0 1em;
+color:#222;line-height:1.4}
+table{border-collapse:collapse;margin:.5em 0 1.2em;font-size:13px}
+th,td{border:1px solid #ccc;padding:3px 7px;text-align:right;vertical-align:top}
+th{background:#eef;cursor:pointer;user-select:none}
+th:first-child,td:first-child{text-align:left}
+tr:nth-child(even) td{background:#f8f8fb}
+img{max-width:100%;border:1px solid #ddd;margin:.5em 0}
+pre{background:#f4f4f4;padding:.5em;overflow-x:auto}
+"""
+
+# Click a header: sort its table by that column (numbers numerically, else as text); again:
+# the other way.
+_SCRIPT = """
+document.querySelectorAll('table.sortable th').forEach(function(th, col){
+ th.addEventListener('click', function(){
+  var body = th.closest('table').tBodies[0], rows = Array.from(body.rows);
+  var dir = th.dataset.dir === 'asc' ? -1 : 1; th.dataset.dir = dir > 0 ? 'asc' : 'desc';
+  var key = function(r){ var t = r.cells[col].textContent.trim();
+   var v = parseFloat(t.replace(/[^0-9eE+\\-.]/g, ' ').trim().split(' ')[0]);
+   return isNaN(v) ? t : v; };
+  rows.sort(function(a, b){ var x = key(a), y = key(b);
+   if (typeof x === typeof y) return (x < y ? -1 : x > y ? 1 : 0) * dir;
+   return (typeof x === 'number' ? -1 : 1) * dir; });
+  rows.forEach(function(r){ body.appendChild(r); });
+ });
+});
+"""
+
+_TEXT_TAGS = ("h1", "h2", "h3", "p", "pre")
+
+
+def _esc(value: Any) -> str:
+    """The value as escaped HTML text (numbers formatted by `fmt`, missing as a dash)."""
+    number = value is None or isinstance(value, (bool, int, float, np.bool_, np.number))
+    text = fmt(value) if number else str(value)
+    return html.escape(text, quote=True)
+
+
+def table_html(frame: pd.DataFrame) -> str:
+    """A DataFrame as a sortable HTML table (the index as the first column unless it is the
+    default 0..n-1 range), every header and cell escaped."""
+    show_index = not isinstance(frame.index, pd.RangeIndex) or frame.index.name is not None
+    head = ([str(frame.index.name or "")] if show_index else []) + [str(c) for c in
+                                                                   frame.columns]
+    out = ['<table class="sortable"><thead><tr>']
+    out += [f"<th>{_esc(h)}</th>" for h in head]
+    out.append("</tr></thead><tbody>")
+    for idx, row in frame.iterrows():
+        cells = ([idx] if show_index else []) + row.tolist()
+        out.append("<tr>" + "".join(f"<td>{_esc(v)}</td>" for v in cells) + "</tr>")
+    out.append("</tbody></table>")
+    return "".join(out)
+
+
+def _img_html(png_path: str | Path, alt: str = "") -> str:
+    path = Path(png_path)
+    if not path.is_file():
+        raise ValueError(f"no plot at {path}.")
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return (f'<figure><img alt="{_esc(alt or path.stem)}" src="data:image/png;base64,{data}">'
+            f"<figcaption>{_esc(alt)}</figcaption></figure>" if alt else
+            f'<figure><img alt="{_esc(path.stem)}" src="data:image/png;base64,{data}">'
+            "</figure>")
+
+
+def _block(block: tuple) -> str:
+    kind = block[0] if block else None
+    if kind in _TEXT_TAGS:
+        return f"<{kind}>{_esc(str(block[1]))}</{kind}>"
+    if kind == "table":
+        return table_html(block[1])
+    if kind == "img":
+        return _img_html(block[1], block[2] if len(block) > 2 else "")
+    raise ValueError(f"unknown HTML block kind {kind!r}; use one of "
+                     f"{', '.join(_TEXT_TAGS)}, table, img.")
+
+
+def render_html(title: str, blocks: Iterable[tuple]) -> str:
+    """The page as a string: blocks ("h1"|"h2"|"h3"|"p"|"pre", text), ("table", DataFrame),
+    ("img", png_path[, caption]).
+
+    Raises:
+        ValueError: an unknown block kind, or a plot file that does not exist.
+    """
+    body = "\n".join(_block(tuple(b)) for b in blocks)
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>{_esc(title)}</title><style>{_STYLE}</style></head>\n<body>\n{body}\n"
+            f"<script>{_SCRIPT}</script>\n</body></html>\n")
+
+
+def write_html(path: str | Path, title: str, blocks: Iterable[tuple]) -> Path:
+    """Write `render_html(title, blocks)` to `path` (UTF-8) and return the path.
+
+    Raises:
+        ValueError: an unknown block kind, or a plot file that does not exist.
+    """
+    out = Path(path)
+    out.write_text(render_html(title, blocks), encoding="utf-8")
+    return out

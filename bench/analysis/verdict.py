@@ -1,0 +1,159 @@
+"""The verdict: which solver for a control loop of a given family, team size k and period.
+
+A cell is one (family, k, period_s, solver) summary: n ticks or calls, the share of them that
+met the per-call budget at the preset's accuracy (`meet_rate`), the latency's median and
+p99.9 with the p99.9's interval, and whether the cell delivers the preset's accuracy (the KKT
+residuals of eq. 6 within the tolerance). A solver qualifies for a (family, k, period) when
+it meets the budget in at least `min_rate` of its calls and is accurate; the qualifying
+solvers are ranked by p99.9 (ties by p50, then by name). The recommendation names the first
+solver for each range of k, at each period.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+
+from bench.analysis.tables import cell, fmt, markdown_rows
+
+__all__ = ["CELL_COLUMNS", "VERDICT_COLUMNS", "recommendation", "verdict_markdown",
+           "verdict_table", "period_label"]
+
+#: The columns of a per-cell summary (the input of `verdict_table`).
+CELL_COLUMNS = ("family", "k", "period_s", "solver", "n", "meet_rate", "p50_s", "p999_s",
+                "p999_lo_s", "p999_hi_s", "accurate")
+#: The columns of the verdict table (one row per qualifying solver of a group, ranked).
+VERDICT_COLUMNS = ("family", "k", "period_s", "rank", "solver", "n", "meet_rate", "p50_s",
+                   "p999_s", "p999_lo_s", "p999_hi_s")
+_GROUP = ["family", "k", "period_s"]
+#: Solvers shown per group in the Markdown verdict (the rest are counted), to fit one screen.
+SHOWN = 3
+
+
+def _check_cells(cells: pd.DataFrame, min_rate: float) -> None:
+    missing = [c for c in CELL_COLUMNS if c not in cells.columns]
+    if missing:
+        raise ValueError(f"the cell summaries lack the columns {', '.join(missing)}.")
+    if not 0.0 < min_rate <= 1.0:
+        raise ValueError(f"min_rate must lie in (0, 1], got {min_rate}.")
+
+
+def verdict_table(cells: pd.DataFrame, min_rate: float = 0.999) -> pd.DataFrame:
+    """Per (family, k, period_s): the solvers with meet_rate >= `min_rate` that are accurate,
+    ranked by p99.9 (1 = fastest tail), with n, the meet rate, p50, p99.9 and its interval.
+
+    Groups where no solver qualifies are listed in `attrs["unmet"]` as (family, k, period_s)
+    tuples, and `attrs["min_rate"]` keeps the threshold.
+
+    Raises:
+        ValueError: a column of `CELL_COLUMNS` is missing, or `min_rate` is outside (0, 1].
+    """
+    _check_cells(cells, min_rate)
+    frame = cells.loc[:, list(CELL_COLUMNS)].copy()
+    rate = pd.to_numeric(frame["meet_rate"], errors="coerce")
+    ok = (rate >= min_rate) & frame["accurate"].astype(bool)
+    good = frame[ok].sort_values(_GROUP + ["p999_s", "p50_s", "solver"], kind="stable")
+    good = good.assign(rank=good.groupby(_GROUP, sort=False).cumcount() + 1)
+    table = good.loc[:, list(VERDICT_COLUMNS)].reset_index(drop=True)
+    groups = frame[_GROUP].drop_duplicates().sort_values(_GROUP)
+    have = set(map(tuple, table[_GROUP].itertuples(index=False, name=None)))
+    table.attrs["unmet"] = [g for g in groups.itertuples(index=False, name=None)
+                            if g not in have]
+    table.attrs["min_rate"] = float(min_rate)
+    return table
+
+
+def period_label(period_s: float) -> str:
+    """'1 kHz', '500 Hz', '2.5 kHz' for a control period in seconds."""
+    hz = 1.0 / float(period_s)
+    return f"{hz / 1e3:g} kHz" if hz >= 1e3 else f"{hz:g} Hz"
+
+
+def _k_range(ks: Sequence[int], every: Sequence[int]) -> str:
+    """'k <= 16', 'k >= 32', 'k = 4-8', 'k = 4', 'every k' for a run of consecutive ks."""
+    lo, hi = min(ks), max(ks)
+    first, last = lo == min(every), hi == max(every)
+    if first and last:
+        return "every k"
+    if lo == hi:
+        return f"k = {lo}"
+    if first:
+        return f"k <= {hi}"
+    if last:
+        return f"k >= {lo}"
+    return f"k = {lo}-{hi}"
+
+
+def _runs(best: list[tuple[int, str]]) -> list[tuple[list[int], str]]:
+    """Consecutive ks with the same first solver, merged."""
+    runs: list[tuple[list[int], str]] = []
+    for k, name in best:
+        if runs and runs[-1][1] == name:
+            runs[-1][0].append(k)
+        else:
+            runs.append(([k], name))
+    return runs
+
+
+def _unmet(table: pd.DataFrame) -> pd.DataFrame:
+    return pd.DataFrame(list(table.attrs.get("unmet", [])), columns=_GROUP)
+
+
+def recommendation(table: pd.DataFrame) -> list[str]:
+    """One line per (family, period): the first-ranked solver per range of k, e.g.
+    'random, 1 kHz: k <= 16: daqp; k >= 32: osqp' ('none' where no solver qualifies)."""
+    firsts = table[table["rank"] == 1][_GROUP + ["solver"]]
+    unmet = _unmet(table).assign(solver="none")
+    every = pd.concat([firsts, unmet], ignore_index=True)
+    lines = []
+    for (family, period), g in every.groupby(["family", "period_s"], sort=True):
+        g = g.sort_values("k")
+        ks = [int(k) for k in g["k"]]
+        best = list(zip(ks, g["solver"].astype(str)))
+        parts = [f"{_k_range(run, ks)}: {name}" for run, name in _runs(best)]
+        lines.append(f"{family}, {period_label(period)}: " + "; ".join(parts))
+    return lines
+
+
+def _us(value: float) -> str:
+    return fmt(float(value) * 1e6) if value is not None and math.isfinite(value) else "—"
+
+
+def _entry(row: pd.Series) -> str:
+    """'daqp 12 [11, 13] µs, 99.95% of 2000'."""
+    rate = 100.0 * float(row["meet_rate"])
+    return (f"{row['solver']} {_us(row['p999_s'])} [{_us(row['p999_lo_s'])}, "
+            f"{_us(row['p999_hi_s'])}] µs, {fmt(rate, 5)}% of {int(row['n'])}")
+
+
+def verdict_markdown(table: pd.DataFrame) -> str:
+    """The verdict as Markdown of at most one screen: the recommendation lines, then one table
+    row per (family, k, period) with the first `SHOWN` solvers (p99.9 [interval], the meet
+    rate and n) and the count of the other qualifying ones."""
+    min_rate = table.attrs.get("min_rate", 0.999)
+    lines = ["**Recommendation** (first-ranked solver per range of k; p99.9 latency within "
+             f"the budget in >= {fmt(100 * min_rate, 4)}% of calls at the preset's accuracy)",
+             ""]
+    safe = table.assign(solver=table["solver"].astype(str).map(cell),
+                        family=table["family"].astype(str).map(cell))
+    safe.attrs = {**table.attrs, "unmet": [(cell(str(f)), k, p) for f, k, p in
+                                          table.attrs.get("unmet", [])]}
+    lines += [f"- {line}" for line in recommendation(safe)] or ["- no cell to judge"]
+    rows = []
+    unmet = _unmet(table).assign(rank=np.nan)
+    allg = pd.concat([table[_GROUP + ["rank"]], unmet], ignore_index=True)
+    for (family, k, period), _ in allg.groupby(_GROUP, sort=True):
+        g = table[(table["family"] == family) & (table["k"] == k)
+                  & (table["period_s"] == period)].sort_values("rank")
+        shown = [_entry(r) for _, r in g.head(SHOWN).iterrows()]
+        shown += ["—"] * (SHOWN - len(shown))
+        if g.empty:
+            shown[0] = "none qualifies"
+        rows.append([str(family), str(int(k)), period_label(period), *shown,
+                     str(max(len(g) - SHOWN, 0))])
+    head = ["family", "k", "rate", *[f"#{i + 1}: p99.9 [95% CI], met" for i in range(SHOWN)],
+            "more"]
+    return "\n".join(lines) + "\n\n" + markdown_rows(head, rows) + "\n"

@@ -1,0 +1,110 @@
+"""bench.analysis.verdict: qualifying solvers ranked by p99.9, the recommendation per range of
+k, the one-screen Markdown. The cells here are hand-made TEST DATA (not measurements)."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from bench.analysis.verdict import (
+    CELL_COLUMNS,
+    period_label,
+    recommendation,
+    verdict_markdown,
+    verdict_table,
+)
+
+
+def _cell(solver: str, k: int, p999: float, rate: float = 1.0, accurate: bool = True,
+          family: str = "random", period: float = 1e-3) -> dict:
+    return {"family": family, "k": k, "period_s": period, "solver": solver, "n": 2000,
+            "meet_rate": rate, "p50_s": p999 / 2, "p999_s": p999, "p999_lo_s": 0.9 * p999,
+            "p999_hi_s": 1.1 * p999, "accurate": accurate}
+
+
+def _cells() -> pd.DataFrame:
+    rows = []
+    for k in (1, 4, 16):
+        rows += [_cell("daqp", k, 10e-6 * k), _cell("osqp", k, 100e-6)]
+    for k in (32, 64):
+        rows += [_cell("daqp", k, 900e-6, rate=0.95), _cell("osqp", k, 120e-6 + k * 1e-6)]
+    return pd.DataFrame(rows)
+
+
+def test_ranked_by_p999_within_each_group():
+    table = verdict_table(_cells())
+    k1 = table[table["k"] == 1]
+    assert k1["solver"].tolist() == ["daqp", "osqp"] and k1["rank"].tolist() == [1, 2]
+    k16 = table[table["k"] == 16]  # daqp 160 us, osqp 100 us: osqp first
+    assert k16["solver"].tolist() == ["osqp", "daqp"]
+    assert table[table["k"] == 64]["solver"].tolist() == ["osqp"]  # daqp misses 5%
+
+
+def test_recommendation_names_the_first_solver_per_range_of_k():
+    assert recommendation(verdict_table(_cells())) == [
+        "random, 1 kHz: k <= 4: daqp; k >= 16: osqp"]
+
+
+def test_changing_input_rows_changes_the_verdict():
+    cells = _cells()
+    before = recommendation(verdict_table(cells))
+    cells.loc[(cells["solver"] == "osqp") & (cells["k"] == 16), "p999_s"] = 500e-6
+    after = recommendation(verdict_table(cells))
+    assert after != before
+    assert after == ["random, 1 kHz: k <= 16: daqp; k >= 32: osqp"]
+
+
+@pytest.mark.parametrize("rate, qualifies", [(0.999, True), (0.9989, False), (1.0, True)])
+def test_meet_rate_threshold_near_miss(rate, qualifies):
+    cells = pd.DataFrame([_cell("daqp", 1, 10e-6, rate=rate), _cell("osqp", 1, 50e-6)])
+    table = verdict_table(cells)
+    assert ("daqp" in table["solver"].tolist()) is qualifies
+
+
+def test_an_inaccurate_cell_is_excluded_however_fast():
+    cells = pd.DataFrame([_cell("dualnet", 1, 1e-6, accurate=False), _cell("daqp", 1, 10e-6)])
+    table = verdict_table(cells)
+    assert table["solver"].tolist() == ["daqp"]
+    cells.loc[0, "accurate"] = True
+    assert verdict_table(cells)["solver"].tolist() == ["dualnet", "daqp"]
+
+
+def test_a_group_with_no_qualifier_says_none():
+    cells = pd.DataFrame([_cell("daqp", 1, 10e-6), _cell("daqp", 64, 1e-3, rate=0.5)])
+    table = verdict_table(cells)
+    assert table.attrs["unmet"] == [("random", 64, 1e-3)]
+    assert recommendation(table) == ["random, 1 kHz: k = 1: daqp; k = 64: none"]
+    assert "none qualifies" in verdict_markdown(table)
+
+
+def test_families_and_periods_are_judged_apart():
+    cells = pd.DataFrame([_cell("daqp", 2, 10e-6, family="paper"),
+                          _cell("osqp", 2, 5e-6, family="paper", period=2e-3),
+                          _cell("daqp", 2, 15e-6, family="paper", period=2e-3)])
+    assert recommendation(verdict_table(cells)) == [
+        "paper, 1 kHz: every k: daqp", "paper, 500 Hz: every k: osqp"]
+
+
+def test_markdown_fits_one_screen_and_carries_the_figures():
+    text = verdict_markdown(verdict_table(_cells()))
+    assert len(text.splitlines()) <= 40
+    assert "daqp 10 [9, 11] µs, 100% of 2000" in text
+    assert "k <= 4: daqp" in text
+
+
+def test_markdown_escapes_names():
+    cells = pd.DataFrame([_cell("<script>alert(1)</script>|x", 1, 10e-6)])
+    text = verdict_markdown(verdict_table(cells))
+    assert "<script>" not in text and "&lt;script&gt;" in text and "\\|x" in text
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(ValueError, match="meet_rate"):
+        verdict_table(_cells().drop(columns="meet_rate"))
+    with pytest.raises(ValueError, match="min_rate"):
+        verdict_table(_cells(), min_rate=0.0)
+    assert set(CELL_COLUMNS) <= set(_cells().columns)
+
+
+def test_period_label():
+    assert [period_label(p) for p in (1e-3, 2e-3, 4e-4)] == ["1 kHz", "500 Hz", "2.5 kHz"]
