@@ -4,7 +4,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed
 BIN := $(VENV)/bin
 
-.PHONY: bench test check lint clean
+.PHONY: bench test check lint docs docs-write clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,12 @@ bench: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+docs: $(STAMP)  # every quoted command runs; every generated copy matches its committed file
+	$(BIN)/python docs/verify.py
+
+docs-write: $(STAMP)  # refresh the generated copies in README.md and docs/
+	$(BIN)/python docs/verify.py --write
 
 lint: $(STAMP)
 	$(BIN)/ruff check bench solvers tests
