@@ -2,8 +2,9 @@
 
 Everything here is computed from the returned x (and its duals, where the solver gives them),
 never from the solver's status. The three optimality conditions of QP (5) use qpsolvers'
-definitions (`qpsolvers.Solution.primal_residual`, `dual_residual`, `duality_gap`) on
-`CoopQP.stacked()`, whose KKT system is the paper's (6):
+definitions (`qpsolvers.Solution.primal_residual`, `dual_residual`, `duality_gap`), computed
+arm by arm from the QP's own read-only per-arm fields (never a stacked or cached form a solver
+could have reached), whose KKT system is the paper's (6):
 
     x + A^T y + z_box = 0                      (6a, stationarity: dual residual)
     A x = b,  lb <= x <= ub                    (6b and the bounds: primal residual)
@@ -22,7 +23,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-import qpsolvers
 from scipy.optimize import lsq_linear
 
 from solvers.base import Result, Tolerance, get_preset
@@ -114,12 +114,27 @@ def point_duals(qp: CoopQP, result: Result, x: np.ndarray, tol: float
 
 def kkt_residuals(qp: CoopQP, x: np.ndarray, y: np.ndarray, z_box: np.ndarray
                   ) -> tuple[float, float, float]:
-    """(primal residual, dual residual, duality gap) of (x, y, z_box) by qpsolvers' formulas."""
-    sol = qpsolvers.Solution(qp.stacked())
-    sol.found = True  # judge the point itself, whatever the solver said
-    sol.x, sol.y, sol.z, sol.z_box = x, y, np.empty(0), z_box
-    return (float(sol.primal_residual()), float(sol.dual_residual()),
-            float(sol.duality_gap()))
+    """(primal residual, dual residual, duality gap) of (x, y, z_box) by qpsolvers' formulas
+    (`qpsolvers.Solution`) with P = I, q = 0, A = blockdiag(J_i), computed arm by arm:
+
+        primal = max(0, max_i |J_i x_i - v_i|_inf, max(lb - x), max(x - ub))    (6b)
+        dual   = max_i |x_i + J_i^T lambda_i + mu_i|_inf                         (6a)
+        gap    = |sum_i x_i.x_i + v_i.lambda_i + lb_i.min(mu_i, 0) + ub_i.max(mu_i, 0)|  (6c)
+
+    Only the per-arm J_i, v_i and bounds are read (the dataclass's own read-only fields, never
+    a stacked form): no matrix of the team's size is built, so k = 1024, m = 30 costs O(k n m).
+    """
+    x, y, z = (np.asarray(a, dtype=float) for a in (x, y, z_box))
+    n = qp.n
+    primal = dual = gap = 0.0
+    for i, (J, v, lo, hi, cols) in enumerate(zip(qp.jacobians, qp.targets, qp.lower,
+                                                 qp.upper, qp.slices, strict=True)):
+        xi, zi, yi = x[cols], z[cols], y[i * n:(i + 1) * n]
+        primal = max(primal, float(np.max(np.abs(J @ xi - v))), float(np.max(lo - xi)),
+                     float(np.max(xi - hi)))
+        dual = max(dual, float(np.max(np.abs(xi + J.T @ yi + zi))))
+        gap += float(xi @ xi + v @ yi + lo @ np.minimum(zi, 0.0) + hi @ np.maximum(zi, 0.0))
+    return primal, dual, abs(gap)
 
 
 def evaluate(qp: CoopQP, result: Result, reference: np.ndarray | None,
@@ -142,13 +157,42 @@ def evaluate(qp: CoopQP, result: Result, reference: np.ndarray | None,
         f_star = qp.objective(reference)
         opt_gap = (qp.objective(x) - f_star) / max(1.0, abs(f_star))
         x_err = float(np.max(np.abs(x - reference)))
-    return Metrics(primal, dual, gap, float(opt_gap), x_err, qp.bound_violation(x), source)
+    return Metrics(primal, dual, gap, float(opt_gap), x_err, bound_violation(qp, x), source)
+
+
+def bound_violation(qp: CoopQP, x: np.ndarray) -> float:
+    """Largest violation of eta_minus_i <= theta_dot_i <= eta_plus_i (0 inside), read from the
+    per-arm bounds themselves."""
+    worst = 0.0
+    for lo, hi, cols in zip(qp.lower, qp.upper, qp.slices, strict=True):
+        worst = max(worst, float(np.max(lo - x[cols])), float(np.max(x[cols] - hi)))
+    return worst
+
+
+def success_rule(found, status, primal, dual, gap, bound, feasible, eps):
+    """The success rule, once: scalars give a bool, arrays (or pandas columns) a mask, so a
+    single row (`is_success`) and a whole CSV (`bench.analysis.results`) are judged by the
+    same code.
+
+    A feasible problem: `found`, status "optimal", and the primal residual, dual residual,
+    duality gap (eq. 6) and bound violation all <= eps. An infeasible one: status
+    "infeasible" and nothing found. NaN (a missing value) is never within eps.
+    """
+    found = np.asarray(found, dtype=bool)
+    status = np.asarray(status, dtype=object)
+    within = np.ones(found.shape, dtype=bool)
+    for value in (primal, dual, gap, bound):
+        within &= np.asarray(value, dtype=float) <= eps
+    solved = found & (status == "optimal") & within
+    certified = ~found & (status == "infeasible")
+    ok = np.where(np.asarray(feasible, dtype=bool), solved, certified)
+    return bool(ok) if ok.ndim == 0 else ok
 
 
 def _within(metrics: Metrics, tol: float) -> bool:
-    """The three residuals of eq. (6) all <= tol."""
+    """The three residuals of eq. (6) and the bound violation all <= tol."""
     return bool(metrics.primal_residual <= tol and metrics.dual_residual <= tol
-                and metrics.duality_gap <= tol)
+                and metrics.duality_gap <= tol and metrics.bound_violation <= tol)
 
 
 def max_kkt(metrics: Metrics) -> float:
@@ -158,28 +202,32 @@ def max_kkt(metrics: Metrics) -> float:
 
 def is_success(found: bool, metrics: Metrics, preset: str | Tolerance,
                feasible: bool = True, status: str | None = None) -> bool:
-    """qpbenchmark's rule: found, and primal residual, dual residual and duality gap all
-    <= the preset's eps_abs.
-
-    On a problem known to be infeasible, success means the solver reported infeasibility
-    (status "infeasible", nothing found): an error, a time limit, an iteration limit or a crash
-    is a failure there, as it is on a feasible problem. `status` is required then.
+    """`success_rule` for one solve: found with status "optimal" and every residual of eq. (6)
+    and the bound violation <= the preset's eps_abs; on an infeasible problem status
+    "infeasible", nothing found. `status` is required there; on a feasible problem None
+    takes the status `found` implies (the harness always passes the real one: a found answer
+    with status "max_iter" is not a success).
     """
-    if not feasible:
-        if status is None:
-            raise ValueError("is_success on an infeasible problem needs the solver's status "
-                             "(one of solvers.base.STATUSES).")
-        return bool(status == "infeasible" and not found)
-    return bool(found) and _within(metrics, get_preset(preset).eps_abs)
+    if status is None and not feasible:
+        raise ValueError("is_success on an infeasible problem needs the solver's status "
+                         "(one of solvers.base.STATUSES).")
+    if status is None:
+        status = "optimal" if found else "error"
+    m = metrics
+    return success_rule(found, status, m.primal_residual, m.dual_residual, m.duality_gap,
+                        m.bound_violation, feasible, get_preset(preset).eps_abs)
 
 
 def found_disagrees(found: bool, metrics: Metrics, preset: str | Tolerance,
-                    feasible: bool = True) -> bool:
-    """True where the solver's own `found` contradicts the check of its returned point: it
-    claims a solution that fails the residual test, or gives up on a point that passes it
-    (on an infeasible problem: it claims a solution at all)."""
+                    feasible: bool = True, status: str | None = None) -> bool:
+    """True where the solver's own `found` contradicts the check of its returned point or its
+    own status: it claims a solution that fails the residual test, or with a status other
+    than "optimal", or gives up on a point that passes it (on an infeasible problem: it
+    claims a solution at all)."""
     if not feasible:
         return bool(found)
+    if found and status is not None and status != "optimal":
+        return True
     return bool(found) != _within(metrics, get_preset(preset).eps_abs)
 
 

@@ -1,8 +1,10 @@
 """The measurement protocol of one problem: warm priming, calibrated repeats, gc off, the clock.
 
-Per timed call it records the solver's timed region (`Result.runtime`: the backend's calls and
-the read-out, solvers.base.Solver.solve), the wall time of the whole `solve()` call, the
-untimed preparation and the backend's own reported time.
+Per timed call it records the solver's timed region (`Result.runtime`: the backend's own calls,
+solvers.base.Solver.solve; the read-out is untimed), the wall time of the whole `solve()` call,
+the untimed preparation and the backend's own reported time. A Result whose runtime is not a
+positive number within its call's wall time, or whose `found` contradicts its status, becomes
+an "error" Result with the reason: never a ranked time.
 """
 
 from __future__ import annotations
@@ -156,7 +158,28 @@ def _timed_call(instance: Solver, qp: CoopQP, warm: Result | None) -> tuple[Resu
         elapsed = time.perf_counter() - t0
     finally:
         gc.enable()
-    return checked(result), elapsed
+    return timed_checked(checked(result), elapsed, own_clock(instance)), elapsed
+
+
+def own_clock(instance: Solver) -> bool:
+    """Whether `instance` times itself by the template (`Solver.solve`): then its Result must
+    carry a runtime. A `solve` of its own (a test double) may have no clock; it is then timed
+    by its whole call."""
+    return type(instance).solve is Solver.solve
+
+
+def timed_checked(result: Result, elapsed: float, clocked: bool = True) -> Result:
+    """`result` if its runtime is a positive number no larger than the call's wall time
+    `elapsed` (a timed region inside the call cannot outlast it), else an "error" Result
+    with the reason. A failure Result, and (unless `clocked`) a NaN runtime, pass as they are:
+    nothing of theirs is ranked, or the call's wall time stands in for the clock."""
+    runtime = _seconds(result.runtime)
+    if math.isnan(runtime) and (not clocked or (result.x is None and not result.found)):
+        return result
+    if not (math.isfinite(runtime) and 0.0 < runtime <= elapsed):
+        return Result.failure("error", f"the solver reported runtime {result.runtime!r:.40}, "
+                              f"not a time in (0, {elapsed:.3g} s] (its call's wall time)")
+    return result
 
 
 def checked(result: Result) -> Result:
@@ -174,6 +197,8 @@ def _bad_field(result: Result) -> str | None:
         return f"found = {result.found!r:.40}, not a bool"
     if not (isinstance(result.status, str) and result.status in STATUSES):
         return f"status {result.status!r:.40}, not one of {', '.join(STATUSES)}"
+    if bool(result.found) != (result.status == "optimal"):
+        return f"found = {bool(result.found)} with status {result.status!r}"
     it = result.iterations
     if isinstance(it, bool) or not isinstance(it, int | np.integer) or it < 0:
         return f"iterations = {it!r:.40}, not a count"
