@@ -31,6 +31,8 @@ import time
 
 import numpy as np
 from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from solvers._dualnet_kernels import (
     CERT_EVERY,
@@ -65,6 +67,26 @@ def now(ts):
     """CLOCK_MONOTONIC in seconds; ts is an int64 pair (tv_sec, tv_nsec) to write into."""
     _clock_gettime(_MONOTONIC, ts.ctypes.data)
     return ts[0] + 1e-9 * ts[1]
+
+
+@intrinsic
+def bare(typingctx, arr):
+    """The array `arr` without its meminfo (and parent): the same data, shape and strides.
+
+    numba counts references to an array through its meminfo, atomically: every view (a module's
+    J[i], lo[i], B[y0 + i n : ...]) and every array argument of a call that is not inlined
+    increments and decrements it. The serial kernel does ~10 such atomic pairs per Euler step
+    per module, which made it ~2x slower than the same code in a prange body (whose arrays
+    numba passes as bare pointers, without a meminfo). On a bare array, and on every view of
+    it, the reference counting finds a null meminfo and does nothing. Only for the duration
+    of a call whose caller holds the real arrays (here: the kernel's own arguments).
+    """
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, value=args[0])
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
+        return ary._getvalue()
+    return arr(arr), codegen
 
 
 @njit(cache=True)
@@ -175,7 +197,15 @@ def _summarise(B, k, at):
 
 @njit(cache=True)
 def team(J, lo, hi, V, B, W):
-    """All k modules one after another (one processor), in place on the workspace B, W."""
+    """All k modules one after another (one processor), in place on the workspace B, W.
+
+    The loop runs on meminfo-free views (`bare`): the same arithmetic, so bit-identical
+    answers, without the reference counting that a prange body also does without."""
+    _team(bare(J), bare(lo), bare(hi), bare(V), bare(B), bare(W))
+
+
+@njit(cache=True)
+def _team(J, lo, hi, V, B, W):
     k, n, width = J.shape
     at = layout(k, n, W[k - 1, 0] + W[k - 1, 1], width)
     ts = W[0, 2:4]
