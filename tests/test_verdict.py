@@ -82,7 +82,7 @@ def test_families_and_periods_are_judged_apart():
                           _cell("osqp", 2, 5e-6, family="paper", period=2e-3),
                           _cell("daqp", 2, 15e-6, family="paper", period=2e-3)])
     assert recommendation(verdict_table(cells)) == [
-        "paper, 1 kHz: every k: daqp", "paper, 500 Hz: every k: osqp"]
+        "paper, 1 kHz: k = 2: daqp", "paper, 500 Hz: k = 2: osqp"]
 
 
 def test_markdown_fits_one_screen_and_carries_the_figures():
@@ -108,3 +108,37 @@ def test_bad_input_is_refused():
 
 def test_period_label():
     assert [period_label(p) for p in (1e-3, 2e-3, 4e-4)] == ["1 kHz", "500 Hz", "2.5 kHz"]
+
+
+def test_families_sort_naturally_and_subsets_are_marked():
+    from bench.analysis.verdict import mark_subsets
+
+    cells = pd.DataFrame([_cell("daqp", 2, 10e-6, family="random m=10"),
+                          _cell("daqp", 2, 10e-6, family="random m=4"),
+                          {**_cell("fast", 2, 1e-6, family="random m=4"), "n": 5}])
+    table = verdict_table(mark_subsets(cells))
+    assert recommendation(table) == ["random m=4, 1 kHz: k = 2: fast†",
+                                     "random m=10, 1 kHz: k = 2: daqp"]
+    assert table["solver"].tolist() == ["fast†", "daqp", "daqp"]
+
+
+def test_grid_cells_judge_the_call_time_against_half_the_period():
+    from bench.analysis.verdict import grid_cells, grid_verdict
+
+    rows = []
+    for j in range(20):  # 20 problems of one set; slow takes 0.6 ms on one, 0.1 ms elsewhere
+        base = {"scenario": "transport", "k": 2, "m": 6, "problem": f"transport-k2-b-{j:04d}",
+                "success": True}
+        rows.append({**base, "solver": "fast", "call_time": 20e-6, "runtime": 10e-6})
+        rows.append({**base, "solver": "slow", "call_time": 6e-4 if j == 7 else 1e-4,
+                     "runtime": 1e-5})
+    df = pd.DataFrame(rows)
+    cells = grid_cells(df, 1e-3).set_index("solver")
+    assert cells.at["slow", "meet_rate"] == pytest.approx(19 / 20)
+    assert cells.at["slow", "p999_s"] == pytest.approx(6e-4)  # the tail of the call time
+    assert cells.at["fast", "p50_s"] == pytest.approx(20e-6)
+    at_1k, at_500 = grid_verdict(df)  # 0.6 ms misses 0.5 ms, meets 1 ms
+    assert at_1k["solver"].tolist() == ["fast"]
+    assert at_500["solver"].tolist() == ["fast", "slow"]
+    df.loc[(df["solver"] == "fast") & (df["problem"].str.endswith("0003")), "success"] = False
+    assert grid_verdict(df)[0].empty  # one inaccurate problem of 20: fast is out

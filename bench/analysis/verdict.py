@@ -12,6 +12,7 @@ solver for each range of k, at each period.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 
 import numpy as np
@@ -41,6 +42,15 @@ def _check_cells(cells: pd.DataFrame, min_rate: float) -> None:
         raise ValueError(f"min_rate must lie in (0, 1], got {min_rate}.")
 
 
+def _natural(values: pd.Series) -> pd.Series:
+    """Sort keys that order 'random m=4' before 'random m=10'."""
+    def key(text: str) -> tuple:
+        return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text))
+
+    order = {v: i for i, v in enumerate(sorted(set(values.astype(str)), key=key))}
+    return values.astype(str).map(order)
+
+
 def verdict_table(cells: pd.DataFrame, min_rate: float = 0.999) -> pd.DataFrame:
     """Per (family, k, period_s): the solvers with meet_rate >= `min_rate` that are accurate,
     ranked by p99.9 (1 = fastest tail), with n, the meet rate, p50, p99.9 and its interval.
@@ -55,10 +65,12 @@ def verdict_table(cells: pd.DataFrame, min_rate: float = 0.999) -> pd.DataFrame:
     frame = cells.loc[:, list(CELL_COLUMNS)].copy()
     rate = pd.to_numeric(frame["meet_rate"], errors="coerce")
     ok = (rate >= min_rate) & frame["accurate"].astype(bool)
-    good = frame[ok].sort_values(_GROUP + ["p999_s", "p50_s", "solver"], kind="stable")
+    frame = frame.assign(_order=_natural(frame["family"]))
+    good = frame[ok].sort_values(["_order", "k", "period_s", "p999_s", "p50_s", "solver"],
+                                 kind="stable")
     good = good.assign(rank=good.groupby(_GROUP, sort=False).cumcount() + 1)
     table = good.loc[:, list(VERDICT_COLUMNS)].reset_index(drop=True)
-    groups = frame[_GROUP].drop_duplicates().sort_values(_GROUP)
+    groups = frame.drop_duplicates(_GROUP).sort_values(["_order", "k", "period_s"])[_GROUP]
     have = set(map(tuple, table[_GROUP].itertuples(index=False, name=None)))
     table.attrs["unmet"] = [g for g in groups.itertuples(index=False, name=None)
                             if g not in have]
@@ -76,10 +88,10 @@ def _k_range(ks: Sequence[int], every: Sequence[int]) -> str:
     """'k <= 16', 'k >= 32', 'k = 4-8', 'k = 4', 'every k' for a run of consecutive ks."""
     lo, hi = min(ks), max(ks)
     first, last = lo == min(every), hi == max(every)
-    if first and last:
-        return "every k"
     if lo == hi:
         return f"k = {lo}"
+    if first and last:
+        return "every k"
     if first:
         return f"k <= {hi}"
     if last:
@@ -109,7 +121,8 @@ def recommendation(table: pd.DataFrame) -> list[str]:
     unmet = _unmet(table).assign(solver="none")
     every = pd.concat([firsts, unmet], ignore_index=True)
     lines = []
-    for (family, period), g in every.groupby(["family", "period_s"], sort=True):
+    every = every.assign(_order=_natural(every["family"]))
+    for (_, family, period), g in every.groupby(["_order", "family", "period_s"], sort=True):
         g = g.sort_values("k")
         ks = [int(k) for k in g["k"]]
         best = list(zip(ks, g["solver"].astype(str)))
@@ -145,7 +158,8 @@ def verdict_markdown(table: pd.DataFrame) -> str:
     rows = []
     unmet = _unmet(table).assign(rank=np.nan)
     allg = pd.concat([table[_GROUP + ["rank"]], unmet], ignore_index=True)
-    for (family, k, period), _ in allg.groupby(_GROUP, sort=True):
+    allg = allg.assign(_order=_natural(allg["family"]))
+    for (_, family, k, period), _ in allg.groupby(["_order"] + _GROUP, sort=True):
         g = table[(table["family"] == family) & (table["k"] == k)
                   & (table["period_s"] == period)].sort_values("rank")
         shown = [_entry(r) for _, r in g.head(SHOWN).iterrows()]
@@ -157,3 +171,84 @@ def verdict_markdown(table: pd.DataFrame) -> str:
     head = ["family", "k", "rate", *[f"#{i + 1}: p99.9 [95% CI], met" for i in range(SHOWN)],
             "more"]
     return "\n".join(lines) + "\n\n" + markdown_rows(head, rows) + "\n"
+
+
+# --- the verdict of the grid ------------------------------------------------------------------
+#: Control periods the grid's verdict judges (s): 1 kHz and 500 Hz loops.
+CONTROL_PERIODS_S = (1e-3, 2e-3)
+#: Share of the period a solver call may take (the rest is the controller's).
+BUDGET_FRAC = 0.5
+
+
+def verdict_family(df: pd.DataFrame) -> pd.Series:
+    """The family of each row: its scenario, with m for the random teams (whose k and m
+    sweeps would otherwise mix joint counts at one k)."""
+    random = df["scenario"].astype(str) == "random"
+    return df["scenario"].astype(str).where(~random, "random m=" + df["m"].astype(str))
+
+
+def _call_time(df: pd.DataFrame) -> pd.Series:
+    """The whole call's time where measured, else the timed region's."""
+    call = pd.to_numeric(df["call_time"], errors="coerce")
+    return call.where(call.notna(), pd.to_numeric(df["runtime"], errors="coerce"))
+
+
+def grid_cells(df: pd.DataFrame, period_s: float, budget_frac: float = BUDGET_FRAC,
+               min_rate: float = 0.999) -> pd.DataFrame:
+    """Per (family, k, solver) of the rows: n problems, the share solved to the preset's
+    tolerance within budget_frac x period_s per call (each problem's median call_time), the
+    median and p99.9 over the problems with the p99.9's cluster-bootstrap interval
+    (bench.analysis.stats: sets resampled whole), and `accurate` (success on at least
+    `min_rate` of them). The rows of one preset and mode."""
+    from bench.analysis import stats  # the same stage: the cluster bootstrap
+
+    frame = df.assign(family=verdict_family(df), call=_call_time(df))
+    budget = budget_frac * period_s
+    rows = []
+    for (family, k, solver), g in frame.groupby(["family", "k", "solver"], sort=True):
+        d = stats.design(g["problem"])
+        s = stats.Sample.of(g["call"], g["problem"], d)
+        ones = np.ones(d.n_units)
+        dist = stats.distribution(lambda c: stats.weighted(s, c, "quantile", q=0.999)[None],
+                                  d.n_units)
+        lo, hi = stats.interval(dist)
+        ok = g["success"].astype(bool)
+        rows.append({"family": family, "k": int(k), "period_s": period_s, "solver": solver,
+                     "n": len(g), "meet_rate": float((ok & (g["call"] <= budget)).mean()),
+                     "p50_s": float(stats.weighted(s, ones, "quantile", q=0.5)),
+                     "p999_s": float(stats.weighted(s, ones, "quantile", q=0.999)),
+                     "p999_lo_s": float(lo[0]), "p999_hi_s": float(hi[0]),
+                     "accurate": bool(ok.mean() >= min_rate)})
+    return pd.DataFrame(rows, columns=list(CELL_COLUMNS))
+
+
+#: Marks a solver measured on a subset of its cell's problems (fewer n than the others).
+SUBSET_MARK = "†"
+
+
+def mark_subsets(cells: pd.DataFrame) -> pd.DataFrame:
+    """Solver names marked with SUBSET_MARK where the cell has fewer problems than the
+    largest cell of its (family, k, period)."""
+    most = cells.groupby(_GROUP)["n"].transform("max")
+    return cells.assign(solver=cells["solver"].where(cells["n"] >= most,
+                                                     cells["solver"] + SUBSET_MARK))
+
+
+def grid_verdict(df: pd.DataFrame, periods: Sequence[float] = CONTROL_PERIODS_S,
+                 budget_frac: float = BUDGET_FRAC, min_rate: float = 0.999
+                 ) -> list[pd.DataFrame]:
+    """The verdict table of the rows (one preset and mode) at each control period, solvers
+    on a subset of the problems marked (`mark_subsets`)."""
+    cells = grid_cells(df, periods[0], budget_frac, min_rate)
+    return [verdict_table(mark_subsets(grid_cells_at(df, cells, p, budget_frac)), min_rate)
+            for p in periods]
+
+
+def grid_cells_at(df: pd.DataFrame, cells: pd.DataFrame, period_s: float,
+                  budget_frac: float = BUDGET_FRAC) -> pd.DataFrame:
+    """`cells` judged at another period: only the meet rate changes (the tails do not)."""
+    frame = df.assign(family=verdict_family(df), call=_call_time(df))
+    meet = (frame["success"].astype(bool) & (frame["call"] <= budget_frac * period_s))
+    rate = meet.groupby([frame["family"], frame["k"], frame["solver"]]).mean()
+    keys = list(zip(cells["family"], cells["k"], cells["solver"]))
+    return cells.assign(period_s=period_s, meet_rate=[float(rate[key]) for key in keys])
