@@ -1,0 +1,514 @@
+"""Compiled (numba) modules of the network family beside eq. (14), on the team workspace.
+
+Every method runs one module per arm on that arm's own J_i, bounds and v_i only (the QP
+separates, Remark 2), inside one compiled team call on the workspace of
+`solvers._team_kernels` (header, lambda, x, mu, counters, scratch); the family's parameters
+sit in `NPAR` slots after that workspace's end (`family_workspace`). The methods, each a
+function ``method(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)``
+that works in place and returns (iterations, code, network time in units of eps):
+
+- `accel`: Nesterov momentum on the dual of eq. (12) with gradient restart and the gain
+  K = (J J^T)^-1 (or its Jacobi form), step 1;
+- `newton`: semismooth Newton on the same dual with an Armijo line search;
+- `lvi`: Zhang's LVI-based primal-dual network on y = [x; u] (u = -lambda), full or simplified;
+- `sdnn`: the simplified dual network of Liu and Wang (2006) on the box multipliers u = -mu.
+
+Each stops on the preset's test for its module (`_kkt`: |J x - v|_inf, the box, the dual
+residual |x + J^T lambda + mu|_inf <= tol and |gap_i| <= tol / k, which for a dual output
+x = g(-J^T lambda) is the rule of `solvers.dualnet`), on a Farkas certificate (tried every
+CERT_EVERY steps on the module's lambda and on a residual or step direction) or on its cap;
+under a time limit each loop looks at the clock every CHUNK steps.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from solvers import _team_kernels as team
+from solvers._dualnet_kernels import certifies_infeasible, extrapolate, field
+from solvers._team_kernels import (
+    CERT_EVERY,
+    CHUNK,
+    GAP_TOL,
+    INFEASIBLE,
+    ITERATIONS,
+    LATENCY,
+    LIMIT,
+    MAX_ITER,
+    MAX_ITER_SLOT,
+    MEASURE,
+    OPTIMAL,
+    PREDICT,
+    SOLVE_TIME,
+    STATUS,
+    STEP,
+    TIME_EPS,
+    TIME_LIMIT,
+    TOL,
+    layout,
+    now,
+)
+
+ACCEL, NEWTON, LVI, SDNN = range(4)
+#: parameter slots after the team workspace's end
+METHOD, JACOBI, MOMENTUM, RESTART, RELAX, SIMPLE = range(6)
+NPAR = 8
+_ARMIJO = 1e-4
+#: the simplified LVI network's default h gamma, times 1 / (|J|_2^2 + 1/4)
+SIMPLE_STEP = 0.95
+
+
+@njit(cache=True)
+def gram(J, shift):
+    """J J^T + shift I (n x n) and the trace of J J^T."""
+    n, m = J.shape
+    G = np.empty((n, n))
+    for a in range(n):
+        for b in range(a, n):
+            acc = 0.0
+            for j in range(m):
+                acc += J[a, j] * J[b, j]
+            G[a, b] = acc
+            G[b, a] = acc
+    tr = 0.0
+    for a in range(n):
+        tr += G[a, a]
+        G[a, a] += shift
+    return G, tr
+
+
+@njit(cache=True)
+def chol_solve(G, b, out):
+    """out = G^-1 b for a symmetric positive definite G (Cholesky, in a local copy)."""
+    n = G.shape[0]
+    L = np.zeros((n, n))
+    for a in range(n):
+        for c in range(a + 1):
+            s = G[a, c]
+            for e in range(c):
+                s -= L[a, e] * L[c, e]
+            if a == c:
+                L[a, a] = math.sqrt(max(s, 1e-300))
+            else:
+                L[a, c] = s / L[c, c]
+    for a in range(n):
+        s = b[a]
+        for e in range(a):
+            s -= L[a, e] * out[e]
+        out[a] = s / L[a, a]
+    for a in range(n - 1, -1, -1):
+        s = out[a]
+        for e in range(a + 1, n):
+            s -= L[e, a] * out[e]
+        out[a] = s / L[a, a]
+
+
+@njit(cache=True)
+def gain(J, jacobi):
+    """The gain K: (J J^T)^-1 (regularised by 1e-12 of its trace), or the Jacobi form
+    D^-1 / rho with D = diag(J J^T) and rho >= lambda_max(D^-1/2 J J^T D^-1/2) by Gershgorin
+    (no inversion of a matrix); either way K^-1 >= J_F J_F^T, so step 1 is stable."""
+    n = J.shape[0]
+    G, tr = gram(J, 0.0)
+    shift = 1e-12 * tr + 1e-300
+    K = np.zeros((n, n))
+    if jacobi:
+        rho = 0.0
+        for a in range(n):
+            row = 0.0
+            for b in range(n):
+                row += abs(G[a, b]) / math.sqrt((G[a, a] + shift) * (G[b, b] + shift))
+            rho = max(rho, row)
+        for a in range(n):
+            K[a, a] = 1.0 / (rho * (G[a, a] + shift))
+        return K
+    for a in range(n):
+        G[a, a] += shift
+    e, col = np.zeros(n), np.empty(n)
+    for a in range(n):
+        e[:] = 0.0
+        e[a] = 1.0
+        chol_solve(G, e, col)
+        K[:, a] = col
+    return K
+
+
+@njit(cache=True)
+def _dot(a, b):
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += a[i] * b[i]
+    return acc
+
+
+@njit(cache=True)
+def _matvec(K, r, out):
+    n = K.shape[0]
+    for a in range(n):
+        acc = 0.0
+        for b in range(n):
+            acc += K[a, b] * r[b]
+        out[a] = acc
+
+
+@njit(cache=True)
+def _late(it, deadline, ts):
+    """Past the deadline, looked at every CHUNK steps only."""
+    return deadline < math.inf and it % CHUNK == CHUNK - 1 and now(ts) > deadline
+
+
+@njit(cache=True)
+def _farkas(J, v, lo, hi, lam, d, it, every):
+    """A Farkas certificate on lam or on d (both tried), every `every` steps."""
+    if it % every != every - 1:
+        return False
+    return certifies_infeasible(J, v, lo, hi, d) or certifies_infeasible(J, v, lo, hi, lam)
+
+
+@njit(cache=True)
+def accel(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts):
+    """Nesterov's momentum on the dual, gain K (`gain`), restart when r^T (lam+ - lam) < 0."""
+    n = J.shape[0]
+    K = gain(J, P[JACOBI] != 0.0)
+    beta_fixed, restart = P[MOMENTUM], P[RESTART] != 0.0
+    y, z, r, d = lam.copy(), lam.copy(), np.empty(n), np.empty(n)
+    t, it, code = 1.0, 0, MAX_ITER
+    while True:
+        worst = field(J, v, lo, hi, y, x, r)
+        if worst <= tol and abs(_dot(y, r)) <= gap_tol:
+            code = OPTIMAL
+            break
+        _matvec(K, r, d)
+        for a in range(n):
+            d[a] *= step
+        if _farkas(J, v, lo, hi, r, d, it, CERT_EVERY):
+            code = INFEASIBLE
+            break
+        if it >= max_iter:
+            break
+        if _late(it, deadline, ts):
+            code = TIME_LIMIT
+            break
+        turn = 0.0
+        for a in range(n):
+            turn += r[a] * (y[a] + d[a] - z[a])
+        if restart and turn < 0.0:
+            t = 1.0
+            for a in range(n):
+                z[a] = y[a] + d[a]
+                y[a] = z[a]
+        else:
+            t_next = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+            b = beta_fixed if beta_fixed >= 0.0 else (t - 1.0) / t_next
+            for a in range(n):
+                new = y[a] + d[a]
+                y[a] = new + b * (new - z[a])
+                z[a] = new
+            t = t_next
+        it += 1
+    lam[:] = y
+    return it, code, it * step
+
+
+@njit(cache=True)
+def _dual_value(J, v, lo, hi, lam, x, r):
+    """q(lam) = min over the box of 1/2 |x|^2 + lam^T (J x - v) (the dual of eq. 5), with
+    x = g(-J^T lam) and r = J x - v written; returns (q, |r|_inf)."""
+    worst = field(J, v, lo, hi, lam, x, r)
+    return 0.5 * _dot(x, x) + _dot(lam, r), worst
+
+
+@njit(cache=True)
+def newton(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts):
+    """Semismooth Newton: (J_F J_F^T + delta I) d = r on the free joints F, delta =
+    |r| min(1, |r|) (+1e-14 of the trace), Armijo backtracking on q."""
+    n, m = J.shape
+    r, d, trial, r_trial = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    x_trial = np.empty(m)
+    q, worst = _dual_value(J, v, lo, hi, lam, x, r)
+    it, code = 0, MAX_ITER
+    while True:
+        if worst <= tol and abs(_dot(lam, r)) <= gap_tol:
+            code = OPTIMAL
+            break
+        if it >= max_iter:
+            break
+        if _late(it, deadline, ts):
+            code = TIME_LIMIT
+            break
+        H, tr = gram(J, 0.0)
+        for j in range(m):
+            if x[j] <= lo[j] or x[j] >= hi[j]:  # at a bound: not in F
+                for a in range(n):
+                    for b in range(n):
+                        H[a, b] -= J[a, j] * J[b, j]
+        rn = math.sqrt(_dot(r, r))
+        for a in range(n):
+            H[a, a] += rn * min(1.0, rn) + 1e-14 * tr + 1e-300
+        chol_solve(H, r, d)
+        if _farkas(J, v, lo, hi, r, d, 0, 1):
+            code = INFEASIBLE
+            break
+        slope, t = _dot(r, d), 1.0
+        for _ in range(60):
+            for a in range(n):
+                trial[a] = lam[a] + t * d[a]
+            q_trial, w_trial = _dual_value(J, v, lo, hi, trial, x_trial, r_trial)
+            if q_trial >= q + _ARMIJO * t * slope or w_trial <= tol:
+                break
+            t *= 0.5
+        lam[:] = trial
+        x[:] = x_trial
+        r[:] = r_trial
+        q, worst = q_trial, w_trial
+        it += 1
+    return it, code, float(it)
+
+
+@njit(cache=True)
+def _kkt(J, v, lo, hi, x, lam, mu, tol, gap_tol):
+    """The preset's test on one module's (x, lambda, mu): primal (equality and box), dual
+    residual x + J^T lambda + mu, and the module's share of the duality gap."""
+    n, m = J.shape
+    gap = 0.0
+    for a in range(n):
+        s = -v[a]
+        for j in range(m):
+            s += J[a, j] * x[j]
+        if abs(s) > tol:
+            return False
+        gap += v[a] * lam[a]
+    for j in range(m):
+        if x[j] < lo[j] - tol or x[j] > hi[j] + tol:
+            return False
+        s = x[j] + mu[j]
+        for a in range(n):
+            s += J[a, j] * lam[a]
+        if abs(s) > tol:
+            return False
+        gap += x[j] * x[j] + (lo[j] * mu[j] if mu[j] < 0.0 else hi[j] * mu[j])
+    return abs(gap) <= gap_tol
+
+
+@njit(cache=True)
+def _dual_output_residual(J, v, lo, hi, lam, x_out, r):
+    """r = J g(-J^T lam) - v (a Farkas candidate: the dual network's own residual)."""
+    field(J, v, lo, hi, lam, x_out, r)
+    return r
+
+
+@njit(cache=True)
+def lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts):
+    """dy/dt = gamma (I + H^T) e (or gamma e, simplified), e = P_Omega(y - (H y + p)) - y,
+    y = [x; u], by Euler with h gamma = `step`, or (full form, step 0) He's projection-
+    contraction step relax |e|^2 / |(I + H^T) e|^2."""
+    n, m = J.shape
+    simple, relax = P[SIMPLE] != 0.0, P[RELAX]
+    u = -lam
+    ex, eu, dx, du = np.empty(m), np.empty(n), np.empty(m), np.empty(n)
+    scratch, r = np.empty(m), np.empty(n)
+    if simple and step <= 0.0:  # Euler's stability on the interior: h (L + 1/4) < 1
+        G, _ = gram(J, 0.0)
+        step = SIMPLE_STEP / (np.linalg.eigvalsh(G)[-1] + 0.25)
+    it, code, teps = 0, MAX_ITER, 0.0
+    while True:
+        for j in range(m):
+            s = 0.0
+            for a in range(n):
+                s += J[a, j] * u[a]
+            px = min(max(s, lo[j]), hi[j])
+            ex[j] = px - x[j]
+            mu[j] = s - px
+        for a in range(n):
+            s = v[a]
+            for j in range(m):
+                s -= J[a, j] * x[j]
+            eu[a] = s
+            lam[a] = -u[a]
+        if _kkt(J, v, lo, hi, x, lam, mu, tol, gap_tol):
+            code = OPTIMAL
+            break
+        if it % CERT_EVERY == CERT_EVERY - 1 and _farkas(
+                J, v, lo, hi, lam, _dual_output_residual(J, v, lo, hi, lam, scratch, r), 0, 1):
+            code = INFEASIBLE
+            break
+        if it >= max_iter:
+            break
+        if _late(it, deadline, ts):
+            code = TIME_LIMIT
+            break
+        if simple:
+            dx[:] = ex
+            du[:] = eu
+        else:  # (I + H^T) e with H^T = [[I, J^T], [-J, 0]]
+            for j in range(m):
+                s = 2.0 * ex[j]
+                for a in range(n):
+                    s += J[a, j] * eu[a]
+                dx[j] = s
+            for a in range(n):
+                s = eu[a]
+                for j in range(m):
+                    s -= J[a, j] * ex[j]
+                du[a] = s
+        h = step
+        if h <= 0.0:
+            h = relax * (_dot(ex, ex) + _dot(eu, eu)) / max(_dot(dx, dx) + _dot(du, du), 1e-300)
+        for j in range(m):
+            x[j] += h * dx[j]
+        for a in range(n):
+            u[a] += h * du[a]
+        teps += h
+        it += 1
+    return it, code, teps
+
+
+@njit(cache=True)
+def sdnn(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts):
+    """eps du/dt = -x + g(x - u), x = (I - J^T K J) u + J^T K v, K = (J J^T)^-1, u = -mu;
+    lambda = K J (u - x). Euler with alpha = h / eps = `step`."""
+    n, m = J.shape
+    G, tr = gram(J, 0.0)
+    shift = 1e-12 * tr + 1e-300
+    for a in range(n):
+        G[a, a] += shift
+    u = -mu
+    w, c, kv, scratch, r = np.empty(n), np.empty(n), np.empty(n), np.empty(m), np.empty(n)
+    chol_solve(G, v, kv)
+    it, code = 0, MAX_ITER
+    while True:
+        for a in range(n):
+            s = 0.0
+            for j in range(m):
+                s += J[a, j] * u[j]
+            w[a] = s
+        chol_solve(G, w, c)
+        for j in range(m):
+            s = u[j]
+            for a in range(n):
+                s += J[a, j] * (kv[a] - c[a])
+            x[j] = s
+        for a in range(n):  # w <- J (u - x)
+            s = 0.0
+            for j in range(m):
+                s += J[a, j] * (u[j] - x[j])
+            w[a] = s
+        chol_solve(G, w, lam)
+        for j in range(m):
+            mu[j] = -u[j]
+        if _kkt(J, v, lo, hi, x, lam, mu, tol, gap_tol):
+            code = OPTIMAL
+            break
+        if it % CERT_EVERY == CERT_EVERY - 1 and _farkas(
+                J, v, lo, hi, lam, _dual_output_residual(J, v, lo, hi, lam, scratch, r), 0, 1):
+            code = INFEASIBLE
+            break
+        if it >= max_iter:
+            break
+        if _late(it, deadline, ts):
+            code = TIME_LIMIT
+            break
+        for j in range(m):
+            u[j] += step * (min(max(x[j] - u[j], lo[j]), hi[j]) - x[j])
+        it += 1
+    return it, code, it * step
+
+
+@njit(cache=True)
+def _run(method, J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts):
+    if method == ACCEL:
+        return accel(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
+    if method == NEWTON:
+        return newton(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
+    if method == LVI:
+        return lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
+    return sdnn(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
+
+
+@njit(cache=True)
+def _module(i, J, lo, hi, V, B, W, deadline, at, P):
+    """Module i from its start in B (lambda; x and mu for the primal-dual methods), its
+    answer and counters written back into B."""
+    k, n, width = J.shape
+    m, off = W[i, 0], W[i, 1]
+    y0, x0, z0, its0, codes0, _, teps0, _, prev0, theta0, _ = at
+    method = int(P[METHOD])
+    lam = B[y0 + i * n:y0 + (i + 1) * n]
+    x = B[theta0 + i * width:theta0 + (i + 1) * width]
+    mu = np.zeros(width)
+    x[:] = 0.0
+    for j in range(m):
+        x[j] = B[x0 + off + j]
+        mu[j] = B[z0 + off + j]
+    Ji, vi, loi, hii = J[i], V[i], lo[i], hi[i]
+    dual = method == ACCEL or method == NEWTON
+    if dual and B[PREDICT] != 0.0:
+        extrapolate(Ji, vi, loi, hii, lam, B[prev0 + i * n:prev0 + (i + 1) * n], x)
+    done, code, teps = _run(method, Ji, vi, loi, hii, lam, x, mu, B[TOL], B[GAP_TOL], B[STEP],
+                            int(B[MAX_ITER_SLOT]), P, deadline, W[i, 2:4])
+    if dual:
+        field(Ji, vi, loi, hii, lam, x, np.empty(n))  # x = g(-J^T lambda) (eq. 14b)
+    for j in range(m):
+        B[x0 + off + j] = x[j]
+        if dual:  # mu = s - g(s) (eq. 9)
+            s = 0.0
+            for a in range(n):
+                s -= Ji[a, j] * lam[a]
+            B[z0 + off + j] = s - x[j]
+        else:
+            B[z0 + off + j] = mu[j]
+    B[its0 + i] = done
+    B[codes0 + i] = code
+    B[teps0 + i] = teps
+
+
+@njit(cache=True)
+def _summarise(B, k, at):
+    """Team status (infeasible > time_limit > max_iter > optimal), the slowest module's
+    iterations, network time and wall time."""
+    its0, codes0, times0, teps0 = at[3], at[4], at[5], at[6]
+    seen, its, teps, slowest = 0, 0.0, 0.0, 0.0
+    for i in range(k):
+        seen |= 1 << int(B[codes0 + i])
+        its = max(its, B[its0 + i])
+        teps = max(teps, B[teps0 + i])
+        slowest = max(slowest, B[times0 + i])
+    status = OPTIMAL
+    for code in (MAX_ITER, TIME_LIMIT, INFEASIBLE):
+        if seen & (1 << code):
+            status = code
+    B[STATUS], B[ITERATIONS], B[TIME_EPS] = status, its, teps
+    B[LATENCY] = slowest if B[MEASURE] != 0.0 else math.nan
+
+
+@njit(cache=True)
+def family_team(J, lo, hi, V, B, W):
+    """All k modules one after another, in place on B, W (the team call of `team.team`)."""
+    k, n, width = J.shape
+    at = layout(k, n, W[k - 1, 0] + W[k - 1, 1], width)
+    P = B[at[10]:at[10] + NPAR]
+    ts = W[0, 2:4]
+    start = now(ts)
+    deadline = start + B[LIMIT] if B[LIMIT] > 0.0 else math.inf
+    measure = B[MEASURE] != 0.0
+    t = start
+    for i in range(k):
+        _module(i, J, lo, hi, V, B, W, deadline, at, P)
+        if measure:
+            end = now(ts)
+            B[at[5] + i] = end - t
+            t = end
+        else:
+            B[at[5] + i] = math.nan
+    _summarise(B, k, at)
+    B[SOLVE_TIME] = now(ts) - start
+
+
+def family_workspace(ms: tuple[int, ...], n: int) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """(B, W, offsets): the team workspace (`team.workspace`) with NPAR parameter slots after
+    its end."""
+    B, W, at = team.workspace(ms, n)
+    return np.concatenate([B, np.zeros(NPAR)]), W, at

@@ -1,0 +1,62 @@
+"""Zhang's LVI-based primal-dual neural network (LVI-PDNN) for QP (5), one module per arm.
+Not eq. (14).
+
+Module i has the state y = [x; u] (m_i + n; u = -lambda_i in the sign of eq. 6a) and sees J_i,
+its bounds and v_i. QP (5) of one arm is the linear variational inequality on
+Omega = [eta_minus, eta_plus] x R^n with
+
+    H = [[I, -J_i^T], [J_i, 0]],     p = [0; -v_i],
+    dy/dt = gamma (I + H^T) (P_Omega(y - (H y + p)) - y)            (LVI-PDNN)
+    dy/dt = gamma (P_Omega(y - (H y + p)) - y)                      (simplified LVI-PDNN)
+
+(P_Omega clips x to the box, leaves u as it is). Its output is the state x; lambda = -u and
+mu = J_i^T u - g(J_i^T u) are the multipliers it implies (eq. 9). Integrated by forward Euler:
+with step h gamma given (option step), or, for the full form, He's projection-contraction step
+relax |e|^2 / |(I + H^T) e|^2 (the largest for which the distance to every solution shrinks,
+times relax in (0, 2)); the simplified form's default is 0.95 / (|J_i|_2^2 + 1/4), inside the
+Euler stability bound of its interior linearisation. It stops on the preset's test of
+(x, lambda, mu) (`solvers._family_kernels`), a Farkas certificate, its cap or the time limit;
+warm starts begin from the last answer (x, lambda, mu).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+from solvers import _family_kernels as fk
+from solvers import register
+from solvers.dualnet import factory
+from solvers.dualnet_accel import FamilyNet, number_option
+
+__all__ = ["LviPdnn", "LviPdnnSimple"]
+
+
+class LviPdnn(FamilyNet):
+    """The LVI-based primal-dual network, not eq. 14. Options: step (h gamma; default: He's
+    step), relax (in (0, 2), default 1.8), simplified (False: with (I + H^T)), and the
+    common ones of `FamilyNet`."""
+
+    name: ClassVar[str] = "lvi-pdnn"
+    method: ClassVar[int] = fk.LVI
+    dual: ClassVar[bool] = False
+    simplified: ClassVar[bool] = False
+    _OWN: ClassVar[tuple[str, ...]] = ("step", "relax", "simplified")
+
+    def _parse(self, opts: dict[str, Any]) -> None:
+        self.step = number_option(self.name, opts, "step", None)
+        self.relax = number_option(self.name, opts, "relax", 1.8, high=2.0)
+        self.simple = self._flag(opts, "simplified", self.simplified)
+
+    def params(self) -> dict[int, float]:
+        return {fk.RELAX: self.relax, fk.SIMPLE: float(self.simple)}
+
+
+class LviPdnnSimple(LviPdnn):
+    """The simplified LVI-PDNN (no (I + H^T)), not eq. 14: `LviPdnn` with simplified=True."""
+
+    name: ClassVar[str] = "lvi-pdnn-simple"
+    simplified: ClassVar[bool] = True
+
+
+for _cls in (LviPdnn, LviPdnnSimple):
+    register(_cls.name, factory(_cls))
