@@ -58,7 +58,8 @@ class Result:
     """What one solve returns. Metrics are recomputed from `x`, never trusted from `status`.
 
     Times, in seconds: `runtime` is the wall time of the timed region (`Solver.solve`: the
-    backend's own calls and the read-out of x, y, z); `solve_time` what the backend itself
+    backend's own calls only; reading x, y, z out of the backend's memory is untimed, in
+    `Solver.convert`); `solve_time` what the backend itself
     reports for its solve (NaN where it reports nothing); `prepare_time` the untimed putting of
     the QP into the backend's input. `previous` holds (x, y, z_box) of the warm-start answer
     this solve began from, so the next solve knows the two last answers (`WarmStart`).
@@ -200,8 +201,8 @@ class Solver(ABC):
 
     The timing protocol lives here, once (`solve`): an untimed `prepare` puts the QP into the
     backend's own input (the counterpart of reading a problem file in qpbenchmark), then the
-    timed `run` makes only the backend's own calls (set-up or data update, solve) and reads out
-    x, y, z; `convert` (untimed) brings them to our convention. Guarding, the keep rule (a
+    timed `run` makes only the backend's own calls (set-up or data update, solve); `convert`
+    (untimed, right after) reads x, y, z out and brings them to our convention. Guarding, the keep rule (a
     finite x of the right size), the clock status and the failure Results are done here for
     every backend.
 
@@ -283,8 +284,8 @@ class Solver(ABC):
 
     @abstractmethod
     def run(self, job: Any) -> Any:
-        """Timed: the backend's own calls on `job` (from `prepare`) and the read-out: an
-        Outcome, or the backend's answer as `convert` takes it."""
+        """Timed: the backend's own calls on `job` (from `prepare`), nothing else: the
+        backend's answer as `convert` takes it (an Outcome where the call returns one)."""
 
     def finish(self, qp: CoopQP, out: Outcome, runtime: float, prepare_time: float,
                start: WarmStart) -> Result:

@@ -109,7 +109,9 @@ class DAQPSolver(Solver):
             sense = ws.sense(z)
         return ws, qp.size, sense
 
-    def run(self, job: tuple) -> Outcome:
+    def run(self, job: tuple) -> tuple:
+        """Timed: the Model's set-up (first use) or data update, and its solve; nothing else
+        (DAQP's own answer tuple goes to `convert` as it came)."""
         ws, N, sense = job
         model = ws.model
         if model is None:
@@ -119,15 +121,16 @@ class DAQPSolver(Solver):
             ws.model = model
         else:
             model.update(A=ws.A, bupper=ws.bu, blower=ws.bl, sense=sense)
-        x, _, flag, info = model.solve()
+        return ws, N, model.solve()
+
+    def convert(self, out: tuple) -> Outcome:
+        """Untimed: the answer read out (duals split into y and z_box), DAQP's exitflag in our
+        status words (kept as extras["backend_status"])."""
+        ws, N, (x, _, flag, info) = out
         lam = info["lam"]
         ws.last = (x, lam[N:])
-        return Outcome(flag, x, lam[N:], lam[:N], info["iterations"], info["solve_time"])
-
-    def convert(self, out: Outcome) -> Outcome:
-        """DAQP's exitflag in our status words (kept as extras["backend_status"])."""
-        return out._replace(status=_STATUS.get(out.status, "error"),
-                            extras={"backend_status": out.status})
+        return Outcome(_STATUS.get(flag, "error"), x, lam[N:], lam[:N], info["iterations"],
+                       info["solve_time"], {"backend_status": flag})
 
 
 register("daqp", DAQPSolver)
