@@ -1,11 +1,10 @@
-"""Compiled (numba) modules of the network family beside eq. (14), on the team workspace.
+"""Compiled (numba) modules of the network family beside eq. (14): one arm's loop each.
 
-Every method runs one module per arm on that arm's own J_i, bounds and v_i only (the QP
-separates, Remark 2), inside one compiled team call on the workspace of
-`solvers._team_kernels` (header, lambda, x, mu, counters, scratch); the family's parameters
-sit in `NPAR` slots after that workspace's end (`family_workspace`). The methods, each a
-function ``method(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)``
-that works in place and returns (iterations, code, network time in units of eps):
+Every method runs one module on that arm's own J_i, bounds and v_i only (the QP separates,
+Remark 2); `solvers._family_team` runs the team in one compiled call on the workspace of
+`solvers._team_kernels`, the family's parameters (`P`, `NPAR` slots) after its end. Each
+method(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts) works in
+place and returns (iterations, code, network time in units of eps):
 
 - `accel`: Nesterov momentum on the dual of eq. (12) with gradient restart and the gain
   K = (J J^T)^-1 (or its Jacobi form), step 1;
@@ -27,28 +26,14 @@ import math
 import numpy as np
 from numba import njit
 
-from solvers import _team_kernels as team
-from solvers._dualnet_kernels import certifies_infeasible, extrapolate, field
+from solvers._dualnet_kernels import certifies_infeasible, field
 from solvers._team_kernels import (
     CERT_EVERY,
     CHUNK,
-    GAP_TOL,
     INFEASIBLE,
-    ITERATIONS,
-    LATENCY,
-    LIMIT,
     MAX_ITER,
-    MAX_ITER_SLOT,
-    MEASURE,
     OPTIMAL,
-    PREDICT,
-    SOLVE_TIME,
-    STATUS,
-    STEP,
-    TIME_EPS,
     TIME_LIMIT,
-    TOL,
-    layout,
     now,
 )
 
@@ -57,8 +42,7 @@ ACCEL, NEWTON, LVI, SDNN = range(4)
 METHOD, JACOBI, MOMENTUM, RESTART, RELAX, SIMPLE = range(6)
 NPAR = 8
 _ARMIJO = 1e-4
-#: the simplified LVI network's default h gamma, times 1 / (|J|_2^2 + 1/4)
-SIMPLE_STEP = 0.95
+SIMPLE_STEP = 0.95  #: the simplified LVI network's default h gamma, times 1 / max(|J|_2^2, 1)
 
 
 @njit(cache=True)
@@ -299,7 +283,6 @@ def _dual_output_residual(J, v, lo, hi, lam, x_out, r):
     field(J, v, lo, hi, lam, x_out, r)
     return r
 
-
 @njit(cache=True)
 def lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts):
     """dy/dt = gamma (I + H^T) e (or gamma e, simplified), e = P_Omega(y - (H y + p)) - y,
@@ -310,9 +293,9 @@ def lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
     u = -lam
     ex, eu, dx, du = np.empty(m), np.empty(n), np.empty(m), np.empty(n)
     scratch, r = np.empty(m), np.empty(n)
-    if simple and step <= 0.0:  # Euler's stability on the interior: h (L + 1/4) < 1
+    if simple and step <= 0.0:  # Euler's stability on the interior: h < min(2, 1 / L)
         G, _ = gram(J, 0.0)
-        step = SIMPLE_STEP / (np.linalg.eigvalsh(G)[-1] + 0.25)
+        step = SIMPLE_STEP / max(np.linalg.eigvalsh(G)[-1], 1.0)
     it, code, teps = 0, MAX_ITER, 0.0
     while True:
         for j in range(m):
@@ -415,100 +398,3 @@ def sdnn(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts
             u[j] += step * (min(max(x[j] - u[j], lo[j]), hi[j]) - x[j])
         it += 1
     return it, code, it * step
-
-
-@njit(cache=True)
-def _run(method, J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts):
-    if method == ACCEL:
-        return accel(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
-    if method == NEWTON:
-        return newton(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
-    if method == LVI:
-        return lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
-    return sdnn(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
-
-
-@njit(cache=True)
-def _module(i, J, lo, hi, V, B, W, deadline, at, P):
-    """Module i from its start in B (lambda; x and mu for the primal-dual methods), its
-    answer and counters written back into B."""
-    k, n, width = J.shape
-    m, off = W[i, 0], W[i, 1]
-    y0, x0, z0, its0, codes0, _, teps0, _, prev0, theta0, _ = at
-    method = int(P[METHOD])
-    lam = B[y0 + i * n:y0 + (i + 1) * n]
-    x = B[theta0 + i * width:theta0 + (i + 1) * width]
-    mu = np.zeros(width)
-    x[:] = 0.0
-    for j in range(m):
-        x[j] = B[x0 + off + j]
-        mu[j] = B[z0 + off + j]
-    Ji, vi, loi, hii = J[i], V[i], lo[i], hi[i]
-    dual = method == ACCEL or method == NEWTON
-    if dual and B[PREDICT] != 0.0:
-        extrapolate(Ji, vi, loi, hii, lam, B[prev0 + i * n:prev0 + (i + 1) * n], x)
-    done, code, teps = _run(method, Ji, vi, loi, hii, lam, x, mu, B[TOL], B[GAP_TOL], B[STEP],
-                            int(B[MAX_ITER_SLOT]), P, deadline, W[i, 2:4])
-    if dual:
-        field(Ji, vi, loi, hii, lam, x, np.empty(n))  # x = g(-J^T lambda) (eq. 14b)
-    for j in range(m):
-        B[x0 + off + j] = x[j]
-        if dual:  # mu = s - g(s) (eq. 9)
-            s = 0.0
-            for a in range(n):
-                s -= Ji[a, j] * lam[a]
-            B[z0 + off + j] = s - x[j]
-        else:
-            B[z0 + off + j] = mu[j]
-    B[its0 + i] = done
-    B[codes0 + i] = code
-    B[teps0 + i] = teps
-
-
-@njit(cache=True)
-def _summarise(B, k, at):
-    """Team status (infeasible > time_limit > max_iter > optimal), the slowest module's
-    iterations, network time and wall time."""
-    its0, codes0, times0, teps0 = at[3], at[4], at[5], at[6]
-    seen, its, teps, slowest = 0, 0.0, 0.0, 0.0
-    for i in range(k):
-        seen |= 1 << int(B[codes0 + i])
-        its = max(its, B[its0 + i])
-        teps = max(teps, B[teps0 + i])
-        slowest = max(slowest, B[times0 + i])
-    status = OPTIMAL
-    for code in (MAX_ITER, TIME_LIMIT, INFEASIBLE):
-        if seen & (1 << code):
-            status = code
-    B[STATUS], B[ITERATIONS], B[TIME_EPS] = status, its, teps
-    B[LATENCY] = slowest if B[MEASURE] != 0.0 else math.nan
-
-
-@njit(cache=True)
-def family_team(J, lo, hi, V, B, W):
-    """All k modules one after another, in place on B, W (the team call of `team.team`)."""
-    k, n, width = J.shape
-    at = layout(k, n, W[k - 1, 0] + W[k - 1, 1], width)
-    P = B[at[10]:at[10] + NPAR]
-    ts = W[0, 2:4]
-    start = now(ts)
-    deadline = start + B[LIMIT] if B[LIMIT] > 0.0 else math.inf
-    measure = B[MEASURE] != 0.0
-    t = start
-    for i in range(k):
-        _module(i, J, lo, hi, V, B, W, deadline, at, P)
-        if measure:
-            end = now(ts)
-            B[at[5] + i] = end - t
-            t = end
-        else:
-            B[at[5] + i] = math.nan
-    _summarise(B, k, at)
-    B[SOLVE_TIME] = now(ts) - start
-
-
-def family_workspace(ms: tuple[int, ...], n: int) -> tuple[np.ndarray, np.ndarray, tuple]:
-    """(B, W, offsets): the team workspace (`team.workspace`) with NPAR parameter slots after
-    its end."""
-    B, W, at = team.workspace(ms, n)
-    return np.concatenate([B, np.zeros(NPAR)]), W, at

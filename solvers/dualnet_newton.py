@@ -20,8 +20,7 @@ from typing import ClassVar
 
 from solvers import _family_kernels as fk
 from solvers import register
-from solvers.dualnet import factory
-from solvers.dualnet_accel import FamilyNet
+from solvers.dualnet_accel import FamilyNet, factory
 
 __all__ = ["DualNetNewton"]
 

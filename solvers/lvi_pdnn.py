@@ -13,10 +13,11 @@ Omega = [eta_minus, eta_plus] x R^n with
 mu = J_i^T u - g(J_i^T u) are the multipliers it implies (eq. 9). Integrated by forward Euler:
 with step h gamma given (option step), or, for the full form, He's projection-contraction step
 relax |e|^2 / |(I + H^T) e|^2 (the largest for which the distance to every solution shrinks,
-times relax in (0, 2)); the simplified form's default is 0.95 / (|J_i|_2^2 + 1/4), inside the
-Euler stability bound of its interior linearisation. It stops on the preset's test of
-(x, lambda, mu) (`solvers._family_kernels`), a Farkas certificate, its cap or the time limit;
-warm starts begin from the last answer (x, lambda, mu).
+times relax in (0, 2)); the simplified form's default is 0.95 / max(|J_i|_2^2, 1), inside
+Euler's stability bound min(2, 1 / |J_i|_2^2) on its interior linearisation (eigenvalues
+-1 and the roots of s^2 + s + sigma^2 = 0, sigma a singular value of J_i). It stops on the
+preset's test of (x, lambda, mu) (`solvers._family_kernels`), a Farkas certificate, its cap
+or the time limit; warm starts begin from the last answer (x, lambda, mu).
 """
 
 from __future__ import annotations
@@ -25,8 +26,7 @@ from typing import Any, ClassVar
 
 from solvers import _family_kernels as fk
 from solvers import register
-from solvers.dualnet import factory
-from solvers.dualnet_accel import FamilyNet, number_option
+from solvers.dualnet_accel import FamilyNet, factory, number_option
 
 __all__ = ["LviPdnn", "LviPdnnSimple"]
 

@@ -20,8 +20,7 @@ from typing import Any, ClassVar
 
 from solvers import _family_kernels as fk
 from solvers import register
-from solvers.dualnet import factory
-from solvers.dualnet_accel import FamilyNet, number_option
+from solvers.dualnet_accel import FamilyNet, factory, number_option
 
 __all__ = ["SimplifiedDualNet"]
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bench import names
 from bench.cli import main as cli
 
 from bench.scenarios import registry as scenarios
@@ -207,11 +208,11 @@ def test_a_name_is_registered_once(solo):
 
 
 def test_one_m_label_and_its_parser():
-    assert scenarios.m_label(6) == "6" and scenarios.m_label((6, 6)) == "6"
-    assert scenarios.m_label((4, 6, 7)) == "4_6_7"
+    assert names.m_label(6) == "6" and names.m_label((6, 6)) == "6"
+    assert names.m_label((4, 6, 7)) == "4_6_7"
     for text, m in (("6", 6), ("4_6_7", (4, 6, 7)), ("4-6-7", (4, 6, 7))):
-        assert scenarios.parse_m(text) == m
-        assert scenarios.parse_m(scenarios.m_label(m)) == m
+        assert names.parse_m(text) == m
+        assert names.parse_m(names.m_label(m)) == m
     for bad in ("x", "4__6", "0", "4_-1"):
         with pytest.raises(ValueError, match="joints per arm"):
-            scenarios.parse_m(bad)
+            names.parse_m(bad)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from bench.run.store import COLUMNS, CSV_NAME, FLOATS, INTEGERS, KEY, META_NAME
+from bench.run.rows import BOOLEANS, COLUMNS, CSV_NAME, FLOATS, INTEGERS, KEY, META_NAME, SCHEMA
 from solvers.base import PRESETS
 
 #: The three KKT residuals of eq. (6), in qpsolvers' definitions.
@@ -50,7 +50,7 @@ def load_results(csv_path: str | Path) -> pd.DataFrame:
     if not path.is_file():
         raise ValueError(f"no results file at {path}; run `dualnet-bench run` first.")
     try:
-        df = pd.read_csv(path, dtype={"m": str, "host": str, "cpu": str})
+        df = pd.read_csv(path, dtype=SCHEMA.read_dtypes)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path} is not a readable CSV ({exc}).") from None
     missing = [c for c in COLUMNS if c not in df.columns]
@@ -64,7 +64,7 @@ def load_results(csv_path: str | Path) -> pd.DataFrame:
         warnings.append(f"{int(dup.sum())} duplicate row(s) of the same (problem, solver, "
                         "preset, mode): each key counts once (its last row).")
         df = df[~dup].reset_index(drop=True)
-    for col in ("found", "feasible", "success"):
+    for col in BOOLEANS:
         df[col] = _bools(df[col])
     for col in ("host", "cpu"):
         df[col] = df[col].fillna("?")

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.optimize import linprog
 
+from bench.names import budget_name
 from bench.problems.generator import ProblemItem, ProblemSet, concat_sets, problem_set
 from bench.scenarios.registry import BENCHMARK_PERIOD_S, entry, make_scenario
 from solvers.exact import solve_modules
@@ -87,10 +88,7 @@ def budget_item(item: ProblemItem, budget: float = BUDGET) -> ProblemItem:
                          np.reshape(item.y, (qp.k, qp.n)))
     if not all(s.feasible for s in sols):
         raise RuntimeError(f"exact reference failed on {item.name} at box scale {c:.6g}")
-    parts = item.name.split("-")
-    name = "-".join([*(p for p in parts[:-1] if not p.startswith("eta")), f"b{budget:g}",
-                     parts[-1]])
-    return ProblemItem(name, qp, np.concatenate([s.theta_dot for s in sols]),
+    return ProblemItem(budget_name(item.name, budget), qp, np.concatenate([s.theta_dot for s in sols]),
                        item.configurations, item.t,
                        np.concatenate([s.lam for s in sols]),
                        np.concatenate([s.mu for s in sols]),

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from bench.scenarios.registry import BENCHMARK_PERIOD_S, Scenario, m_label, make_scenario
+from bench.names import problem_name, problem_prefix
+from bench.scenarios.registry import BENCHMARK_PERIOD_S, Scenario, make_scenario
 from solvers.exact import solve_modules
 from solvers.problem import CoopQP
 
@@ -309,7 +310,7 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
             still move at the fine period).
 
     Items are named "<scenario>-k<k>-m<m>[-seed<s>][-eta<eta>][-x<speed>][-jl]-<step:04d>"
-    (`_name_tag`; m as `bench.scenarios.registry.m_label`): the scenario's options that change the QPs
+    (`_name_tag`; built by `bench.names`): the scenario's options that change the QPs
     and the step number at period_s (t = step period_s, not the item's index), so a name
     identifies one problem among all sets sampled at one period, whatever their count or stride:
     "random-k4-m6-seed0-eta1-0007", "transport-k2-m6-eta0.07132-0480".
@@ -326,9 +327,7 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
                          "the scenario is given by name.")
     q = [np.array(qi, dtype=float) for qi in scenario.q0]
     ms = [qi.size for qi in q]
-    base, *rest = scenario.name.split("-")
-    prefix = "-".join([base, f"k{len(q)}", f"m{m_label(ms)}",
-                       *(tok for tok in rest if not tok.startswith("k")), *_name_tag(scenario)])
+    prefix = problem_prefix(scenario.name, ms, _name_tag(scenario))
     stride, last = int(stride), int(count) * int(stride) - int(stride)
 
     def need_qp(step: int) -> bool:  # kept items and the HISTORY steps before each
@@ -338,7 +337,7 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
     for step, t, configs, qp, answer in _rollout(scenario, period_s, last + 1, need_qp, prefix):
         if step % stride == 0:
             x, y, z = answer or (None, None, None)
-            items.append(ProblemItem(f"{prefix}-{step:04d}", qp, x, configs, t, y, z, history))
+            items.append(ProblemItem(problem_name(prefix, step), qp, x, configs, t, y, z, history))
         if qp is not None:
             history = (*history, qp)[-HISTORY:]
     meta = {"scenario": scenario.name, "seed": seed, "count": int(count),

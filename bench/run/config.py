@@ -10,7 +10,7 @@ from typing import Any
 
 import solvers
 from bench.scenarios import registry as scenarios
-from bench.scenarios.registry import m_label
+from bench.names import set_label
 from bench.measure.timing import Repeats
 from solvers.base import PRESETS
 
@@ -40,9 +40,7 @@ class SetSpec:
 
     @property
     def label(self) -> str:
-        if self.k is None and self.m is None:
-            return self.scenario
-        return f"{self.scenario}-k{self.k}-m{m_label(self.m) if self.m is not None else None}"
+        return set_label(self.scenario, self.k, self.m)
 
 
 @dataclass(frozen=True)

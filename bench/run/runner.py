@@ -24,7 +24,7 @@ from bench.run import recipes as sets
 
 from bench.run import store
 from bench.run.executor import Executor, make_executor, sigterm_as_interrupt
-from bench.scenarios.registry import m_label
+from bench.names import m_label
 from bench.measure.timing import harness_overhead
 
 

@@ -1,4 +1,4 @@
-"""The results file: the CSV schema (declared once), rows, writer, resume, lock, meta."""
+"""The results file: rows (schema: bench.run.rows.Row), writer, resume, lock, meta."""
 
 from __future__ import annotations
 
@@ -21,26 +21,10 @@ import numpy as np
 import solvers
 from bench.measure import metrics
 from bench.run.config import GridConfig
-from bench.scenarios.registry import m_label
+from bench.names import m_label
+from bench.run.rows import BOOLEANS, COLUMNS, CSV_NAME, FLOATS, INTEGERS, KEY, META_NAME, Row
 from bench.measure.timing import Timing, cpu_model
 from solvers.base import STATUSES, Result
-
-CSV_NAME = "results.csv"
-META_NAME = "meta.json"
-
-#: qpbenchmark's columns, then ours; the order is the file's.
-COLUMNS = (
-    "problem", "solver", "preset", "runtime", "found",
-    "primal_residual", "dual_residual", "duality_gap",
-    "scenario", "k", "m", "n", "mode", "call_time", "prepare_time", "solve_time", "runtime_p95",
-    "repeats", "iterations", "time_eps", "latency", "peak_memory", "optimality_gap", "x_error",
-    "bound_violation", "status", "success", "found_disagrees", "feasible", "duals", "host",
-    "cpu", "reason",
-)
-
-#: The columns that name a row: one row per (problem, solver, preset, mode).
-KEY = ("problem", "solver", "preset", "mode")
-
 
 def _extra(result: Result, key: str) -> float:
     value = result.extras.get(key)
@@ -66,31 +50,22 @@ def make_row(problem: str, scenario: str, item, solver_name: str, preset: str, m
     if result.x is not None and metrics.usable_x(qp, result.x) is None:
         reason = (reason + "; " if reason else "") + "x has the wrong size or NaN/inf entries"
     runtimes = [v for v in timing.runtime if math.isfinite(v)]
-    return {
-        "problem": problem, "solver": solver_name, "preset": preset,
-        "runtime": _median(timing.runtime), "found": bool(result.found),
-        "primal_residual": m.primal_residual, "dual_residual": m.dual_residual,
-        "duality_gap": m.duality_gap, "scenario": scenario, "k": qp.k, "m": m_label(qp.ms),
-        "n": qp.n, "mode": mode, "call_time": _median(timing.call_time),
-        "prepare_time": _median(timing.prepare_time), "solve_time": _median(timing.solve_time),
-        "runtime_p95": float(np.percentile(runtimes, 95)) if runtimes else math.nan,
-        "repeats": timing.repeats, "iterations": int(result.iterations),
-        "time_eps": _extra(result, "time_eps"), "latency": _extra(result, "latency"),
-        "peak_memory": timing.peak_memory, "optimality_gap": m.optimality_gap, "x_error": m.x_error,
-        "bound_violation": m.bound_violation, "status": result.status,
-        "success": metrics.is_success(result.found, m, preset, feasible, result.status),
-        "found_disagrees": metrics.found_disagrees(result.found, m, preset, feasible),
-        "feasible": feasible, "duals": m.duals, "host": timing.host, "cpu": timing.cpu,
-        "reason": reason.replace("\n", " "),
-    }
-
-
-#: Columns read back as numbers, integers and booleans when a CSV is resumed.
-FLOATS = ("runtime", "primal_residual", "dual_residual", "duality_gap", "call_time",
-          "prepare_time", "solve_time", "runtime_p95", "time_eps", "latency", "peak_memory",
-          "optimality_gap", "x_error", "bound_violation")
-INTEGERS = ("k", "n", "repeats", "iterations")
-BOOLEANS = ("found", "success", "found_disagrees", "feasible")
+    return Row(
+        problem=problem, solver=solver_name, preset=preset, runtime=_median(timing.runtime),
+        found=bool(result.found), primal_residual=m.primal_residual,
+        dual_residual=m.dual_residual, duality_gap=m.duality_gap, scenario=scenario, k=qp.k,
+        m=m_label(qp.ms), n=qp.n, mode=mode, call_time=_median(timing.call_time),
+        prepare_time=_median(timing.prepare_time), solve_time=_median(timing.solve_time),
+        runtime_p95=float(np.percentile(runtimes, 95)) if runtimes else math.nan,
+        repeats=timing.repeats, iterations=int(result.iterations),
+        time_eps=_extra(result, "time_eps"), latency=_extra(result, "latency"),
+        peak_memory=timing.peak_memory, optimality_gap=m.optimality_gap, x_error=m.x_error,
+        bound_violation=m.bound_violation, status=result.status,
+        success=metrics.is_success(result.found, m, preset, feasible, result.status),
+        found_disagrees=metrics.found_disagrees(result.found, m, preset, feasible),
+        feasible=feasible, duals=m.duals, host=timing.host, cpu=timing.cpu,
+        reason=reason.replace("\n", " "),
+    ).as_dict()
 
 
 def csv_line(values: Iterable[Any]) -> bytes:

@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
+from bench.names import m_label
 from bench.world.poses import PosePath, grasp_poses
 from bench.world.robots import Arm, inverse_kinematics, puma560, require_joints, serial_arm
 from bench.world.trajectories import CirclePath, SquarePath
@@ -352,25 +353,6 @@ BENCHMARK_PERIOD_S = 0.05
 #: Sample period of the sets at the paper's bounds (items from t = 0), s.
 PAPER_PERIOD_S = 0.01
 BOUNDS = ("benchmark", "paper")
-
-
-def m_label(m: int | Sequence[int]) -> str:
-    """Joints per arm as one token of names and labels: `6`, or `4_6_7` for a mixed team."""
-    ms = (m,) if isinstance(m, int | np.integer) else tuple(m)
-    return str(ms[0]) if len(set(ms)) == 1 else "_".join(map(str, ms))
-
-
-def parse_m(text: str) -> int | tuple[int, ...]:
-    """Joints per arm from text: `6`, or a mixed team `4_6_7` (`4-6-7` is read the same)."""
-    parts = str(text).replace("-", "_").split("_")
-    try:
-        ms = tuple(int(p) for p in parts)
-    except ValueError:
-        raise ValueError(f"joints per arm must be an integer like 6 or a team like 4_6_7, "
-                         f"got {text!r}.") from None
-    if any(mi < 1 for mi in ms):
-        raise ValueError(f"joints per arm must be positive, got {text!r}.")
-    return ms[0] if len(ms) == 1 else ms
 
 
 @dataclass(frozen=True)
