@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 
 from bench.cli.args import UserError, joints, positive_float, positive_int, scenario_names
 from bench.cli.robots import add_robots, add_urdf_flags, urdf_entry
+from bench.cli.realtime import add_commands as add_realtime_commands
 from bench.cli.run import (  # noqa: F401 (_run_config re-exported for callers of bench.cli.main)
     _run_config,
     add_check,
@@ -219,12 +220,21 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
 
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     add_problems, add_run, add_check, add_report, add_precision, add_export,
-    add_solvers, add_reproduce, add_robots,
+    add_solvers, add_reproduce, add_robots, add_realtime_commands,
 ]
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse's parser, whose errors are one line and a pointer to --help (not the usage)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        first = " ".join(message.split())
+        print(f"{self.prog}: error: {first} (see `{self.prog} --help`)", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="dualnet-bench",
         description="Benchmark the recurrent dual network of Li et al. (2012) against QP solvers "
         "on cooperative-manipulator QPs (paper eq. 5).",
@@ -232,12 +242,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in COMMANDS:
         add(sub)
+    parser.set_defaults(commands=sub.choices)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # named by the command's own parser: `dualnet-bench run: error: ...`
+        args.commands.get(args.command, parser).error(
+            f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -1,0 +1,245 @@
+"""The real-time report: the verdict table first, then tails, misses, accuracy at latency and
+allocations, from a `dualnet-bench realtime` folder (cells.csv, meta.json).
+
+Writes report.md and report.html (one file, plots inline; `bench.analysis.html`) with a latency
+CDF per team (log time axis, one line per solver, the deadline marked: the CDF is drawn from
+the cell's quantiles p50..p99.9 and maximum, the ticks themselves are not kept) and the
+accuracy-at-latency plot per team (closed-loop task error and bound violation against the
+per-tick p99.9, for the fixed-iteration network and the capped solvers).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from bench.analysis.tables import markdown_rows
+from bench.analysis.verdict import verdict_markdown, verdict_table
+from bench.measure.conditions import conditions_line
+
+_Q = (("p50", 0.5), ("p90", 0.9), ("p99", 0.99), ("p999", 0.999))
+
+
+def load(folder: str | Path) -> tuple[pd.DataFrame, dict]:
+    """cells.csv and meta.json of a realtime folder (one line when missing)."""
+    folder = Path(folder)
+    path = folder / "cells.csv"
+    if not path.is_file():
+        raise ValueError(f"{path} is missing; run `dualnet-bench realtime --out {folder}` first.")
+    df = pd.read_csv(path)
+    meta_path = folder / "meta.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    return df, meta
+
+
+def verdict_cells(df: pd.DataFrame) -> pd.DataFrame:
+    """The per-cell summaries as `verdict_table` takes them (the "tol" cells: each solver at
+    its preset); `accurate`: at least 99.9% of ticks satisfy (5) to the preset's accuracy."""
+    d = df[df["mode"] == "tol"] if "mode" in df else df
+    return pd.DataFrame({
+        "family": d["family"].astype(str), "k": d["k"].astype(int),
+        "period_s": d["period_s"].astype(float), "solver": d["solver"].astype(str),
+        "n": d["n"].astype(int), "meet_rate": d["meet_rate"].astype(float),
+        "p50_s": d["call_p50"].astype(float), "p999_s": d["call_p999"].astype(float),
+        "p999_lo_s": d["call_p999_lo"].astype(float),
+        "p999_hi_s": d["call_p999_hi"].astype(float),
+        "accurate": d["accurate_share"].astype(float) >= 0.999})
+
+
+def _us(v) -> str:
+    return f"{float(v) * 1e6:.1f}" if pd.notna(v) and v != "" else "-"
+
+
+def tails_table(df: pd.DataFrame) -> pd.DataFrame:
+    """The tails of the whole call per cell, in us, with intervals, and the misses."""
+    d = df[df["mode"] == "tol"]
+    out = pd.DataFrame({
+        "team": d["team"], "T (ms)": (d["period_s"] * 1e3).map("{:g}".format),
+        "solver": d["solver"], "ticks": d["n"].astype(int).astype(str)
+        + np.where(d["stopped_early"].astype(bool), " (early stop)", ""),
+        "p50 (us)": [f"{_us(a)} [{_us(b)}, {_us(c)}]" for a, b, c in
+                     zip(d["call_p50"], d["call_p50_lo"], d["call_p50_hi"], strict=True)],
+        "p99 (us)": [f"{_us(a)} [{_us(b)}, {_us(c)}]" for a, b, c in
+                     zip(d["call_p99"], d["call_p99_lo"], d["call_p99_hi"], strict=True)],
+        "p99.9 (us)": [f"{_us(a)} [{_us(b)}, {_us(c)}]" for a, b, c in
+                       zip(d["call_p999"], d["call_p999_lo"], d["call_p999_hi"], strict=True)],
+        "max (us)": d["call_max"].map(_us),
+        "timed p99.9 (us)": d["rt_p999"].map(_us),
+        "miss rate [95%]": [f"{m:.4f} [{a:.4f}, {b:.4f}]" for m, a, b in
+                            zip(d["miss_rate"], d["miss_lo"], d["miss_hi"], strict=True)],
+        "longest miss run": d["longest_miss_run"].astype(int),
+        "iterations p50/p99/max": [f"{a:g}/{b:g}/{c:g}" for a, b, c in
+                                   zip(d["iter_p50"], d["iter_p99"], d["iter_max"],
+                                       strict=True)],
+        "task err max (m)": d["task_err_max_m"].map("{:.2e}".format),
+        "orient err max (rad)": d["orient_err_max_rad"].map(
+            lambda v: "-" if pd.isna(v) else f"{v:.2e}"),
+        "bound viol max": d["bound_viol_max"].map("{:.1e}".format),
+        "alloc/tick (B, Python)": d["alloc_peak_b"].map("{:.0f}".format)})
+    return out.reset_index(drop=True)
+
+
+def fixed_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Accuracy at latency: the fixed-iteration network and the capped solvers per team."""
+    d = df[df["mode"] != "tol"].copy()
+    d["order"] = d["iterations"].astype(int)
+    d = d.sort_values(["team", "period_s", "mode", "order"])
+    return pd.DataFrame({
+        "team": d["team"], "T (ms)": (d["period_s"] * 1e3).map("{:g}".format),
+        "controller": d["label"], "ticks": d["n"].astype(int),
+        "p50 (us)": d["call_p50"].map(_us), "p99.9 (us)": d["call_p999"].map(_us),
+        "max (us)": d["call_max"].map(_us), "miss rate": d["miss_rate"].map("{:.4f}".format),
+        "task err max (m)": d["task_err_max_m"].map("{:.2e}".format),
+        "task err rms (m)": d["task_err_rms_m"].map("{:.2e}".format),
+        "bound viol max": d["bound_viol_max"].map("{:.1e}".format),
+        "honours the cap": np.where(d["call_max"].astype(float) <= d["budget_s"].astype(float),
+                                    "yes", "no (max over budget)")}).reset_index(drop=True)
+
+
+def _plot_cdf(df: pd.DataFrame, team: str, path: Path) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = df[(df["team"] == team) & (df["mode"] == "tol")]
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for period, g in d.groupby("period_s"):
+        for _, r in g.iterrows():
+            xs = [r[f"call_{q}"] for q, _ in _Q] + [r["call_max"]]
+            ys = [p for _, p in _Q] + [1.0]
+            ax.plot(np.array(xs) * 1e6, 1 - np.array(ys) + 1e-6, marker="o", ms=3,
+                    label=f"{r['solver']} (T = {period * 1e3:g} ms)")
+        ax.axvline(g["budget_s"].iloc[0] * 1e6, ls="--", color="grey", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("whole call per tick (us); dashed: the budget")
+    ax.set_ylabel("share of ticks slower (1 - CDF)")
+    ax.set_title(f"{team}: latency tail")
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _plot_accuracy(df: pd.DataFrame, team: str, path: Path) -> Path | None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = df[(df["team"] == team) & (df["mode"] != "tol")]
+    if d.empty:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.4))
+    net = d[d["mode"] == "fixed"].sort_values("iterations")
+    cap = d[d["mode"] == "capped"]
+    for ax, col, what in ((axes[0], "task_err_max_m", "task error max (m)"),
+                          (axes[1], "bound_viol_max", "bound violation max")):
+        ax.plot(net["call_p999"] * 1e6, net[col].clip(lower=1e-16), "o-", label="dualnet xN")
+        for _, r in net.iterrows():
+            ax.annotate(str(int(r["iterations"])), (r["call_p999"] * 1e6,
+                        max(r[col], 1e-16)), fontsize=6)
+        for _, r in cap.iterrows():
+            ax.plot(r["call_p999"] * 1e6, max(r[col], 1e-16), "s", label=r["label"])
+        ax.axvline(d["budget_s"].iloc[0] * 1e6, ls="--", color="grey", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("p99.9 of the whole call (us)")
+        ax.set_ylabel(what)
+    axes[0].legend(fontsize=6)
+    fig.suptitle(f"{team}: accuracy at latency")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _md(table: pd.DataFrame) -> str:
+    return markdown_rows(tuple(table.columns), [tuple(map(str, r)) for r in
+                                                 table.itertuples(index=False)])
+
+
+def _head(meta: dict) -> list[str]:
+    cond = meta.get("conditions", {})
+    cfg = meta.get("config", {})
+    lines = [f"Conditions: {conditions_line(cond)}." if cond else "Conditions: not recorded."]
+    for key in ("contention", "contention_after"):
+        if meta.get(key):
+            lines.append(f"**{meta[key]}**")
+    lines.append(f"Run: {cfg.get('cells', '?')} cells, {cfg.get('ticks', '?')} kept ticks per "
+                 f"cell for a solver whose pre-run ({cfg.get('prerun', '?')} ticks) median "
+                 f"fits the budget, {cfg.get('ticks_other', '?')} for the others, after "
+                 f"{cfg.get('warmup', '?')} warm-up ticks; a cell stops early once its miss "
+                 "rate's Wilson lower bound passes 1% (after 1000 ticks). Took "
+                 f"{meta.get('wall_s', '?')} s ({meta.get('status', '?')}).")
+    return lines
+
+
+def write_report(folder: str | Path) -> list[Path]:
+    """report.md (and report.html where bench.analysis.html is present) in `folder`."""
+    folder = Path(folder)
+    df, meta = load(folder)
+    table = verdict_table(verdict_cells(df))
+    busy = bool(meta.get("contention") or meta.get("contention_after"))
+    mark = " (measured under contention)" if busy else ""
+    plots = []
+    for team in dict.fromkeys(df["team"]):
+        plots.append(_plot_cdf(df, team, folder / f"cdf_{team}.png"))
+        acc = _plot_accuracy(df, team, folder / f"accuracy_{team}.png")
+        if acc:
+            plots.append(acc)
+    blocks = _blocks(df, meta, table, mark, plots)
+    md_path = folder / "report.md"
+    md_path.write_text(_markdown(blocks))
+    out = [md_path]
+    try:
+        from bench.analysis.html import write_html
+    except ImportError:
+        return out
+    html_path = folder / "report.html"
+    write_html(html_path, "dualnet-bench: real-time verdict", blocks)
+    return out + [html_path]
+
+
+def _blocks(df, meta, table, mark, plots) -> list[tuple]:
+    blocks: list[tuple] = [("h1", "Real-time verdict: which solver for my loop")]
+    blocks.append(("p", verdict_markdown(table)))
+    blocks += [("p", line) for line in _head(meta)]
+    blocks.append(("h2", f"Tails and deadline misses{mark}"))
+    blocks.append(("p", "Whole call: `Solver.solve(qp, warm)` as a controller makes it; timed "
+                   "region: the solver's own calls (`Result.runtime`). Intervals: 95% circular "
+                   "block bootstrap of the ticks (block length sqrt(n), in cells.csv); miss "
+                   "rate: Wilson 95% (ticks counted as independent). A miss is a whole call "
+                   "over the budget."))
+    blocks.append(("table", tails_table(df)))
+    blocks.append(("h2", f"Accuracy at latency: fixed budgets{mark}"))
+    blocks.append(("p", "dualnet xN: N steps of eq. 14 per tick, no convergence test; "
+                   "(capped): the solver's own time limit set to the budget. A solver whose "
+                   "maximum call exceeds the budget does not honour its cap."))
+    blocks.append(("table", fixed_table(df)))
+    blocks.append(("h2", "Allocations"))
+    blocks.append(("p", "alloc/tick: bytes Python's allocator holds at the peak of one warm "
+                   "call above what it held before (tracemalloc, median over 50 ticks); "
+                   "memory a C library allocates itself is invisible to it."))
+    blocks.append(("h2", "Plots"))
+    blocks += [("img", str(p)) for p in plots]
+    return blocks
+
+
+def _markdown(blocks) -> str:
+    out = []
+    for kind, value in blocks:
+        if kind == "h1":
+            out.append(f"# {value}\n")
+        elif kind == "h2":
+            out.append(f"## {value}\n")
+        elif kind == "p":
+            out.append(f"{value}\n")
+        elif kind == "table":
+            out.append(_md(value) + "\n")
+        elif kind == "img":
+            out.append(f"![{Path(value).stem}]({Path(value).name})\n")
+    return "\n".join(out)

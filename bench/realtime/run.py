@@ -1,0 +1,168 @@
+"""A real-time run: cells measured one by one into a resumable CSV, conditions in meta.json.
+
+Each cell first runs a short pre-run (PRERUN ticks): a solver whose median whole call fits the
+budget can meet the deadline and gets `ticks` kept ticks, any other `ticks_other`; both stop
+early once the miss rate's Wilson lower bound passes 1% (`stats.should_stop`). A finished
+cell is one CSV row, written whole and fsynced; `resume` skips the rows already there, so an
+interrupted run loses at most the cell it was in. Threaded solvers run in a spawned process
+of their own with OMP_WAIT_POLICY=passive, so their spinning threads time no other solver.
+With `workers` >= 2 the cells run on a local Dask cluster (bench.run.executor.Dask).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+
+from bench.measure.conditions import conditions, contention, load_average
+from bench.realtime import alloc
+from bench.realtime.cells import KEY, THREADED, Cell
+from bench.realtime.controllers import controller
+from bench.realtime.loop import WARMUP, run_ticks, summarize
+from bench.realtime.teams import Plant
+from bench.run.store import ResultsLock, csv_line, results_dir, write_json
+
+#: Ticks of the pre-run that decides whether a solver can meet the deadline.
+PRERUN = 300
+#: QPs of the allocation audit (after as many untimed solves).
+AUDIT_QPS = 50
+CSV_NAME, META_NAME = "cells.csv", "meta.json"
+_STAT = ("p50", "p90", "p99", "p999")
+COLUMNS: tuple[str, ...] = (
+    *KEY, "label", "family", "k", "n_task", "api", "budget_s", "preset", "can_meet", "n",
+    "stopped_early", "laps", "warmup", "call_block_len",
+    *(f"call_{s}{e}" for s in _STAT for e in ("", "_lo", "_hi")), "call_max",
+    *(f"rt_{s}{e}" for s in _STAT for e in ("", "_lo", "_hi")), "rt_max",
+    "miss_rate", "miss_lo", "miss_hi", "longest_miss_run", "meet_rate", "accurate_share",
+    "iter_p50", "iter_p99", "iter_max", "iter_hist", "task_err_max_m", "task_err_rms_m",
+    "orient_err_max_rad", "bound_viol_max", "alloc_peak_b", "alloc_peak_max_b",
+    "alloc_retained_b", "wall_s")
+
+
+def _audit(cell: Cell) -> dict[str, float]:
+    """The allocation audit of the tick's call on AUDIT_QPS ticks of the cell's path (zero
+    speeds held: the QPs move with the path only)."""
+    plant = Plant(cell.team.build())
+    qps = []
+    for i in range(AUDIT_QPS):
+        qp, _, _ = plant.tick(i * cell.period_s)
+        qps.append(qp)
+    return alloc.per_call(controller(cell, qps[0]), qps)
+
+
+def measure(cell: Cell, ticks: int, ticks_other: int, stop_early: bool = True) -> dict:
+    """One cell's CSV row: pre-run, kept ticks, tail statistics, allocation audit."""
+    pre = run_ticks(cell, PRERUN, warmup=WARMUP, stop_early=False)
+    can = bool(sorted(pre.call_s)[len(pre.call_s) // 2] <= cell.budget_s)
+    t = run_ticks(cell, ticks if can else ticks_other, stop_early=stop_early)
+    row = summarize(cell, t)
+    row["can_meet"] = can
+    row.update(_audit(cell))
+    return {c: row.get(c, "") for c in COLUMNS}
+
+
+def _measure_args(args: tuple) -> dict:
+    return measure(*args)
+
+
+def _passive_env() -> dict[str, str]:
+    return {"OMP_WAIT_POLICY": "passive", "KMP_BLOCKTIME": "0"}
+
+
+def measure_isolated(cell: Cell, ticks: int, ticks_other: int, stop_early: bool = True) -> dict:
+    """`measure` in a spawned process of its own, its OpenMP threads waiting passively."""
+    saved = {k: os.environ.get(k) for k in _passive_env()}
+    os.environ.update(_passive_env())
+    try:
+        with mp.get_context("spawn").Pool(1) as pool:
+            return pool.apply(measure, (cell, ticks, ticks_other, stop_early))
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def measure_any(args: tuple) -> dict:
+    """`measure`, isolated for a threaded solver (a picklable entry for a pool)."""
+    cell = args[0]
+    return (measure_isolated if cell.solver in THREADED else measure)(*args)
+
+
+def read_done(path: Path) -> set[tuple[str, ...]]:
+    """Keys of the finished cells of a CSV this module wrote (its header checked)."""
+    text = path.read_text()
+    if text and not text.endswith("\n"):
+        raise ValueError(f"{path} ends in a partial line; remove it or start afresh.")
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows or tuple(rows[0]) != COLUMNS:
+        raise ValueError(f"{path} does not have the header of `dualnet-bench realtime`; "
+                         "cannot resume it.")
+    return {tuple(r[:len(KEY)]) for r in rows[1:] if r}
+
+
+def _append(fd: int, row: dict) -> None:
+    os.write(fd, csv_line(row[c] for c in COLUMNS))
+    os.fsync(fd)
+
+
+def _rows(cells: Sequence[Cell], ticks: int, ticks_other: int, workers: int,
+          stop_early: bool) -> Iterator[dict]:
+    jobs = [(c, ticks, ticks_other, stop_early) for c in cells]
+    if workers <= 1:
+        yield from (measure_any(j) for j in jobs)
+        return
+    from bench.run.executor import Dask
+
+    pool = Dask(workers)
+    try:
+        yield from (row for _, row in pool.imap_unordered(measure_any, jobs))
+    finally:
+        pool.close()
+
+
+def run(out: str | os.PathLike, cells: Sequence[Cell], ticks: int, ticks_other: int,
+        resume: bool = False, workers: int = 1, stop_early: bool = True,
+        progress: Callable[[dict], None] | None = None, config: dict | None = None) -> Path:
+    """Measure every cell not yet in `out`/cells.csv; returns the CSV's path."""
+    for what, value in (("ticks", ticks), ("ticks_other", ticks_other), ("workers", workers)):
+        if not (isinstance(value, int) and value >= 1):
+            raise ValueError(f"{what} must be a positive integer, got {value!r}.")
+    folder = results_dir(out)
+    path, meta_path = folder / CSV_NAME, folder / META_NAME
+    lock = ResultsLock(path)
+    try:
+        done = read_done(path) if resume and path.exists() else set()
+        todo = [c for c in cells if c.key not in done]
+        warning = contention()
+        meta = {"status": "running", "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "conditions": conditions(), "contention": warning,
+                "config": {**(config or {}), "ticks": ticks, "ticks_other": ticks_other,
+                           "prerun": PRERUN, "warmup": WARMUP, "workers": workers,
+                           "cells": len(cells), "resumed_with": len(done)}}
+        write_json(meta_path, meta)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW |
+                     (os.O_APPEND if done else os.O_TRUNC), 0o644)
+        start = time.perf_counter()
+        try:
+            if not done:
+                os.write(fd, csv_line(COLUMNS))
+            for row in _rows(todo, ticks, ticks_other, workers, stop_early):
+                _append(fd, row)
+                if progress:
+                    progress(row)
+        finally:
+            os.close(fd)
+        meta["conditions"]["load_after"] = load_average()
+        write_json(meta_path, {**meta, "status": "finished", "wall_s": round(
+            time.perf_counter() - start, 1), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "contention_after": contention()})
+    finally:
+        lock.release()
+    return path

@@ -1,0 +1,269 @@
+"""The real-time measurement: tail statistics, the early-stop rule, the tick loop, the
+resumable cell CSV, the allocation audit, the conditions, the verdict and the commands."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numba
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench.analysis.realtime import verdict_cells
+from bench.analysis.verdict import verdict_table
+from bench.cli.main import main
+from bench.measure.conditions import conditions, conditions_line, contention
+from bench.realtime import alloc, run as rt_run, stats
+from bench.realtime.cells import Cell, check_budget_frac, check_period, plan
+from bench.realtime.loop import run_ticks, summarize
+from bench.realtime.teams import Plant, TeamSpec, parse_team
+from bench.world.models import robots_dir
+
+TRANSPORT = TeamSpec("transport")
+
+
+# --- statistics ------------------------------------------------------------------------------
+def test_wilson_matches_the_textbook_interval():
+    lo, hi = stats.wilson(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    lo, hi = stats.wilson(5, 10)
+    assert (lo, hi) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+
+
+def test_early_stop_needs_the_lower_bound_above_one_percent():
+    n = stats.STOP_AFTER
+    # the smallest miss count whose Wilson lower bound passes 1%, and one fewer
+    first = next(m for m in range(n) if stats.wilson(m, n)[0] > stats.STOP_RATE)
+    assert stats.should_stop(first, n) and not stats.should_stop(first - 1, n)
+    assert not stats.should_stop(n - 1, n - 1)  # too few ticks seen, however many misses
+
+
+def test_longest_run_of_misses():
+    assert stats.longest_run(np.array([0, 1, 1, 0, 1, 1, 1, 0], bool)) == 3
+    assert stats.longest_run(np.array([1, 1, 0, 1], bool)) == 2
+    assert stats.longest_run(np.zeros(5, bool)) == 0
+
+
+def test_quantiles_hold_their_estimates_and_see_a_tail():
+    rng = np.random.default_rng(1)
+    x = rng.exponential(1e-5, 20_000)
+    x[::1000] = 1e-2  # 0.1% of ticks are spikes: the p99.9 sits at their edge, the p99 not
+    q = stats.quantiles(x)
+    assert q["block_len"] == stats.block_length(x.size) == 141
+    for name in stats.NAMES:
+        assert q[f"{name}_lo"] <= q[name] <= q[f"{name}_hi"]
+    assert q["max"] == 1e-2 and q["p99"] < 1e-3 < q["p999_hi"]
+
+
+def test_histogram_names_the_common_values_and_the_range():
+    assert stats.histogram(np.array([3, 3, 3, 4, 17])) == "3:3 4:1 17:1 [3, 17]"
+
+
+# --- cells and bad input -------------------------------------------------------------------
+@pytest.mark.parametrize("period", [0.99e-4, 1.001, 0.0, float("nan")])
+def test_a_period_outside_the_range_is_refused(period):
+    with pytest.raises(ValueError, match="0.1 to 1000 ms"):
+        check_period(period)
+
+
+def test_the_range_ends_are_accepted():
+    assert check_period(1e-4) == 1e-4 and check_period(1.0) == 1.0
+    assert check_budget_frac(1.0) == 1.0
+
+
+@pytest.mark.parametrize("frac", [0.0, 1.0001, -0.5])
+def test_a_budget_fraction_outside_0_1_is_refused(frac):
+    with pytest.raises(ValueError, match=r"\(0, 1\]"):
+        check_budget_frac(frac)
+
+
+def test_a_fixed_cell_needs_its_iterations():
+    with pytest.raises(ValueError, match="iterations"):
+        Cell(TRANSPORT, "dualnet", 1e-3, mode="fixed")
+    assert Cell(TRANSPORT, "dualnet", 1e-3, mode="fixed", iterations=5).options() == \
+        {"max_iter": 5, "tol": 1e-300}
+
+
+def test_the_plan_holds_fixed_and_capped_cells_at_the_first_period():
+    cells = plan([TRANSPORT], ["dualnet", "daqp"], [1e-3, 2e-3])
+    assert {c.label for c in cells if c.mode != "tol"} >= {"dualnet x1", "dualnet x100",
+                                                           "daqp (capped)"}
+    assert {c.period_s for c in cells if c.mode != "tol"} == {1e-3}
+    assert len({c.key for c in cells}) == len(cells)
+
+
+def test_parse_team():
+    assert parse_team("random-k64") == TeamSpec("random", 64)
+    assert parse_team("transport").label == "transport"
+    with pytest.raises(ValueError):
+        parse_team("random-kx")
+
+
+def _ur5() -> str:
+    return str(robots_dir() / "ur_description/urdf/ur5_robot.urdf")
+
+
+MISTAKES = [
+    (["realtime", "--period-ms", "0.05"], "0.1 to 1000 ms"),
+    (["realtime", "--period-ms", "2000"], "0.1 to 1000 ms"),
+    (["realtime", "--budget-frac", "0"], "(0, 1]"),
+    (["realtime", "--budget-frac", "1.5"], "(0, 1]"),
+    (["realtime", "--ticks", "0"], "at least 1"),
+    (["realtime", "--teams", "nowhere"], "unknown scenario"),
+    (["recommend", "--robot", "r2d2"], "unknown robot"),
+    (["recommend", "--robot", "panda", "--hz", "20000"], "0.1 to 1000 ms"),
+    (["recommend", "--robot", "panda", "--ticks", "0"], "at least 1"),
+    (["recommend", "--urdf", "{ur5}", "--frame", "no_such_link"], "no_such_link"),
+]
+
+
+@pytest.mark.parametrize("argv,words", MISTAKES)
+def test_a_mistake_is_one_line_before_any_work(argv, words, capsys, tmp_path):
+    argv = [a.replace("{ur5}", _ur5()) for a in argv]
+    if argv[0] == "realtime":
+        argv += ["--out", str(tmp_path / "out")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(f"dualnet-bench {argv[0]}: error:")
+    assert words in err and not (tmp_path / "out").exists()
+
+
+# --- the tick loop ------------------------------------------------------------------------------
+def test_the_closed_loop_tracks_and_counts_every_tick():
+    cell = Cell(TRANSPORT, "daqp", 1e-3)
+    t = run_ticks(cell, 60, warmup=5, stop_early=False)
+    assert t.n == 60 and t.call_s.shape == (60,) and np.all(t.call_s >= t.runtime_s)
+    assert t.accurate.all() and np.max(t.position_error) < 1e-5
+    row = summarize(cell, t)
+    assert row["k"] == 2 and row["n_task"] == 3 and row["n"] == 60
+    assert row["miss_lo"] <= row["miss_rate"] <= row["miss_hi"]
+
+
+def test_an_inaccurate_tick_is_not_met():
+    """One step of eq. 14 per tick cannot meet the preset: its ticks count as inaccurate."""
+    cell = Cell(TRANSPORT, "dualnet", 1e-3, mode="fixed", iterations=1)
+    t = run_ticks(cell, 40, warmup=5, stop_early=False)
+    assert not t.accurate.all()
+    assert summarize(cell, t)["meet_rate"] < 1.0
+
+
+def test_the_plant_holds_speeds_for_one_period():
+    plant = Plant(TRANSPORT.build())
+    qp, pos, rot = plant.tick(0.0)
+    x = np.full(qp.size, 0.01)
+    q0 = [q.copy() for q in plant.q]
+    assert plant.apply(qp, x, 1e-3) == 0.0
+    assert np.allclose(plant.q[0], q0[0] + 1e-5) and np.isnan(rot) and pos < 1e-8
+    big = np.full(qp.size, 100.0)
+    assert plant.apply(qp, big, 1e-3) == pytest.approx(100.0 - float(np.min(qp.ub)))
+
+
+# --- the run: CSV, resume, meta ----------------------------------------------------------------
+def test_a_run_resumes_cell_by_cell(tmp_path, monkeypatch):
+    monkeypatch.setattr(rt_run, "PRERUN", 10)
+    monkeypatch.setattr(rt_run, "AUDIT_QPS", 5)
+    first = [Cell(TRANSPORT, "daqp", 1e-3)]
+    path = rt_run.run(tmp_path, first, 30, 10)
+    rows = list(csv.DictReader(path.open()))
+    assert len(rows) == 1 and tuple(rows[0]) == rt_run.COLUMNS
+    seen = []
+    both = first + [Cell(TRANSPORT, "daqp", 2e-3)]
+    rt_run.run(tmp_path, both, 30, 10, resume=True, progress=seen.append)
+    assert [r["period_s"] for r in seen] == ["0.002"]  # only the missing cell ran
+    assert len(list(csv.DictReader(path.open()))) == 2
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    assert meta["status"] == "finished" and meta["config"]["resumed_with"] == 1
+    assert {"cpu", "cores", "load_before", "load_after", "threads", "gc"} <= \
+        set(meta["conditions"])
+
+
+# --- allocations ----------------------------------------------------------------------------
+@numba.njit
+def _allocating(J, lo, hi, V, B, W):
+    scratch = np.empty(3)
+    scratch[0] = 0.0
+    B[0] += scratch[0]
+    return 0
+
+
+def test_the_audit_sees_a_kernel_that_allocates():
+    qp, _, _ = Plant(TRANSPORT.build()).tick(0.0)
+    assert alloc.compiled_allocations(qp, kernel=_allocating)["nrt_allocations_per_call"] == 1
+
+
+def test_the_network_compiled_path_allocates_no_more_than_today():
+    """Today the team kernel takes one scratch vector per module per call on numba's heap
+    (k = 2 here): a test that fails as soon as it takes more."""
+    qp, _, _ = Plant(TRANSPORT.build()).tick(0.0)
+    assert alloc.compiled_allocations(qp)["nrt_allocations_per_call"] <= 2
+
+
+@pytest.mark.xfail(strict=True, reason="the team kernel allocates a scratch vector per module "
+                   "per call (solvers/_dualnet_kernels.py np.empty); strict: fails once fixed, "
+                   "so this mark is removed and the test guards zero")
+def test_the_network_compiled_path_allocates_nothing():
+    qp, _, _ = Plant(TRANSPORT.build()).tick(0.0)
+    assert alloc.compiled_allocations(qp)["nrt_allocations_per_call"] == 0
+
+
+def test_per_call_audit_counts_python_allocations():
+    plant = Plant(TRANSPORT.build())
+    qps = [plant.tick(i * 1e-3)[0] for i in range(5)]
+
+    class Hoarder:
+        kept: list = []
+
+        def step(self, qp):
+            self.kept.append(bytearray(10_000))
+
+    audit = alloc.per_call(Hoarder(), qps)
+    assert audit["alloc_peak_b"] >= 10_000 and audit["alloc_retained_b"] >= 10_000
+
+
+# --- conditions -------------------------------------------------------------------------------
+def test_contention_is_one_line_only_when_busy():
+    assert contention(share=0.95, load=(0.1, 0, 0)) is None
+    line = contention(share=0.85, load=(0.1, 0, 0))
+    assert line and "\n" not in line and "measured under contention" in line
+    assert contention(share=0.95, load=(50.0, 0, 0))
+
+
+def test_conditions_line_names_threads_and_load():
+    c = conditions()
+    c["load_after"] = c["load_before"]
+    line = conditions_line(c)
+    assert "OMP_WAIT_POLICY" in line and "cores" in line and "GC" in line
+
+
+# --- the verdict from the cells -----------------------------------------------------------------
+def _cells_frame() -> pd.DataFrame:
+    base = dict(mode="tol", family="paper 5.1", k=2, period_s=1e-3, n=10_000,
+                call_p50=5e-6, call_p999=2e-5, call_p999_lo=1e-5, call_p999_hi=3e-5,
+                accurate_share=1.0)
+    return pd.DataFrame([{**base, "solver": "dualnet", "meet_rate": 1.0},
+                         {**base, "solver": "daqp", "meet_rate": 1.0, "call_p999": 1e-5}])
+
+
+def test_the_verdict_follows_the_cells():
+    df = _cells_frame()
+    assert list(verdict_table(verdict_cells(df))["solver"]) == ["daqp", "dualnet"]
+    df.loc[df["solver"] == "daqp", "meet_rate"] = 0.998  # misses 0.2% of its deadlines
+    assert list(verdict_table(verdict_cells(df))["solver"]) == ["dualnet"]
+    df.loc[df["solver"] == "dualnet", "accurate_share"] = 0.998
+    assert verdict_table(verdict_cells(df)).empty
+
+
+# --- the command ------------------------------------------------------------------------------
+def test_realtime_quick_writes_its_structure(tmp_path, capsys):
+    assert main(["realtime", "--quick", "--out", str(tmp_path)]) == 0
+    rows = list(csv.DictReader((tmp_path / "cells.csv").open()))
+    assert {r["label"] for r in rows} == {"dualnet", "daqp", "dualnet x1", "dualnet x10",
+                                          "daqp (capped)"}
+    assert all(int(r["n"]) >= 1 and r["call_p999_lo"] for r in rows)
+    report = (tmp_path / "report.md").read_text()
+    assert report.startswith("# Real-time verdict") and "Conditions:" in report
+    assert report.index("Recommendation") < report.index("## Tails")
+    assert (tmp_path / "cdf_transport.png").is_file()
+    assert (tmp_path / "report.html").is_file()
