@@ -1,5 +1,6 @@
-"""bench.analysis.report: titled tables, intervals, two shifts, feasible/infeasible success apart, the
-timing columns, host groups, warnings on NaN runtimes and duplicates, refusal of a wrong CSV.
+"""bench.analysis.report: titled tables, intervals, two shifts, feasible/infeasible success apart,
+the verdict first, set-resampled aggregates, the HTML twin, the timing columns, host groups,
+warnings on NaN runtimes and duplicates, refusal of a wrong CSV.
 
 The results here are hand-made TEST DATA (not measurements): a k sweep at m = 6 and an m sweep
 at k = 2, three solvers, two presets, cold and warm, with known successes and failures.
@@ -33,7 +34,8 @@ def _row(problem: str, solver: str, preset: str, mode: str, k: int, m: str, t: f
         "latency": 0.9 * t / k if solver == "dualnet" else np.nan,
         "optimality_gap": 0.0, "x_error": res, "bound_violation": 0.0,
         "status": "optimal" if ok else "max_iter", "success": ok, "found_disagrees": False,
-        "feasible": True, "duals": "solver", "peak_memory": np.nan, "host": "box",
+        "feasible": True, "margin": np.nan, "kappa_free": np.nan, "duals": "solver",
+        "peak_memory": np.nan, "host": "box",
         "cpu": "test CPU", "reason": "",
     }
     return {**row, **kw}
@@ -98,8 +100,8 @@ def test_report_has_titled_tables_and_plots(written: tuple[Path, str]) -> None:
 def test_success_follows_the_rows(written: tuple[Path, str]) -> None:
     _, text = written
     # dualnet fails the 2 k=8 problems of 14 at mid in each mode: 12/14 = 85.71 %
-    assert re.search(r"\| dualnet \| 85\.71 \| 85\.71 \|", text)
-    assert re.search(r"\| pinv \| 0 \| 0 \|", text)
+    assert re.search(r"\| dualnet \| 85\.71 \(14\) \| 85\.71 \(14\) \|", text)
+    assert re.search(r"\| pinv \| 0 \(14\) \| 0 \(14\) \|", text)  # n beside every rate
 
 
 def test_means_state_both_shifts_and_the_time_limit(written: tuple[Path, str]) -> None:
@@ -288,3 +290,104 @@ def test_precision_sweep_feeds_the_report(tmp_path: Path) -> None:
         precision.sweep(["exact"], tolerances=(0.0,))
     assert not any(s.startswith("qpsolvers:") or s in precision.SLOW
                    for s in precision.default_solvers())
+
+
+# --- the verdict first, the HTML twin, aggregates that say what they rest on ----------------
+def test_the_report_opens_with_the_verdict(written: tuple[Path, str]) -> None:
+    _, text = written
+    verdict_at = text.index("## Verdict: which solver for a control loop")
+    assert verdict_at < text.index("## Measurement conditions") < text.index("## Preset")
+    assert text.index("# dualnet-bench report") < verdict_at
+    # at mid, warm: osqp calls take 0.1 ms x k + 2 us, dualnet's 0.202 ms (failing k = 8),
+    # pinv fails everything; a 1 kHz loop's 0.5 ms budget leaves k = 8 to none, 500 Hz's to osqp
+    assert "- random m=6, 1 kHz: k = 1: osqp; k = 2-4: dualnet; k = 8: none" in text
+    assert "- random m=6, 500 Hz: k = 1: osqp; k = 2-4: dualnet; k = 8: osqp" in text
+    assert "| random m=6 | 4 | 1 kHz | dualnet 202 [202, 202] µs, 100% of 2 | osqp 402" in text
+
+
+def test_the_html_report_is_the_markdown_one_self_contained(written: tuple[Path, str]) -> None:
+    folder, text = written
+    page = (folder / "report.html").read_text()
+    assert page.count("<table") == text.count("\n|---") and "<h2>Verdict" in page
+    assert page.count("data:image/png;base64,") == len(re.findall(r"!\[", text))
+    assert not re.search(r"(src|href)=\"(?!data:)", page)
+
+
+def test_family_aggregates_rank_and_say_their_units(written: tuple[Path, str]) -> None:
+    _, text = written
+    assert "**Runtime per family at preset low, cold start (host box, CPU test CPU)**" in text
+    assert "**Rank claims, pooled, at preset mid, warm start" in text
+    # 14 problems, each its own set (no sample index in the names): resampled as 14 sets
+    assert "pooled: 14 problems, resampled as 14 sets" in text
+    assert "Resampled as 14 sets." in text
+
+
+def _set_rows(solver: str, times: list[list[float]], **kw) -> list[dict]:
+    """One row per problem: set i of `times` holds the runtimes of its samples."""
+    return [_row(f"random-k2-m6-seed{i}-b0.5-{j:04d}", solver, "low", "cold", 2, "6", t, **kw)
+            for i, ts in enumerate(times) for j, t in enumerate(ts)]
+
+
+def test_cluster_intervals_are_wider_than_over_problems() -> None:
+    from bench.analysis import stats
+
+    rng = np.random.default_rng(1)
+    level = rng.lognormal(0, 1, size=8)  # 8 sets, each at its own level, 10 samples alike
+    values = pd.Series(np.repeat(level, 10) * (1 + 0.01 * rng.standard_normal(80)))
+    sets = pd.Series([f"s{i}-{j:04d}" for i in range(8) for j in range(10)])
+    alone = pd.Series([f"p{i}_{j}" for i in range(8) for j in range(10)])  # 80 "sets"
+    _, lo_c, hi_c = stats.cluster_interval(values, sets, "mean")
+    _, lo_p, hi_p = stats.cluster_interval(values, alone, "mean")
+    assert hi_c - lo_c > 2 * (hi_p - lo_p)
+    assert stats.design(sets).text == "8 sets"
+    assert stats.design(sets[:20]).text == "blocks of 5 consecutive samples in 2 sets"
+
+
+def test_weighted_statistics_match_numpy_at_unit_weights() -> None:
+    from bench.analysis import stats
+
+    v = np.array([5.0, 1.0, 3.0, 2.0, 8.0, 4.0])
+    d = stats.design(pd.Series([f"a-{i:04d}" for i in range(6)]), min_clusters=1)
+    s = stats.Sample(v, np.zeros(6, dtype=int))
+    one = np.ones(d.n_units)
+    assert stats.weighted(s, one, "median") == np.median(v)
+    assert stats.weighted(s, one, "quantile", q=0.9) == np.quantile(v, 0.9,
+                                                                   method="inverted_cdf")
+    assert stats.weighted(s, one, "sgm", shift=1.0) == pytest.approx(
+        np.exp(np.mean(np.log(v + 1))) - 1)
+    with pytest.raises(ValueError, match="unknown statistic"):
+        stats.weighted(s, one, "mode")
+
+
+def test_rank_claims_count_the_resamples_that_keep_them() -> None:
+    from bench.analysis import aggregates
+
+    # a: 10 us in every set; b: 20 us in every set (always 2nd); c and d swap set by set
+    # (c at 30/50, d at 50/30): their order rests on which sets a resample draws
+    rows = (_set_rows("a", [[1e-5] * 5] * 8) + _set_rows("b", [[2e-5] * 5] * 8)
+            + _set_rows("c", [[3e-5] * 5, [5e-5] * 5] * 4)
+            + _set_rows("d", [[5e-5] * 5, [3e-5] * 5] * 4))
+    df = pd.DataFrame(rows)
+    table, units = aggregates.group_aggregates(df, 1.0)
+    assert units == "8 sets"
+    assert table.loc["a", "held %"] == 100 and table.loc["b", "held %"] == 100
+    assert table.loc["a", "ahead of next %"] == 100
+    assert 20 < table.loc["c", "ahead of next %"] < 80  # a coin, not a claim
+    assert table.loc["c", "rank lo"] == 3 and table.loc["d", "rank hi"] == 4
+
+
+def test_rank_table_carries_call_time_accuracy_and_the_prepare_flag() -> None:
+    from bench.analysis import aggregates
+
+    # quick: fastest timed region but 1 ms of whole call and 100x its runtime prepared
+    rows = (_set_rows("quick", [[1e-6] * 5] * 4, call_time=1e-3, prepare_time=1e-4,
+                      primal_residual=1e-16, dual_residual=1e-16, duality_gap=1e-16)
+            + _set_rows("plain", [[1e-5] * 5] * 4, call_time=1.1e-5, prepare_time=1e-6))
+    table, _ = aggregates.rank_table(pd.DataFrame(rows), 1.0)
+    assert table.loc["quick", "runtime rank [95%]"].startswith("1 ")
+    assert table.loc["quick", "call_time rank [95%]"].startswith("2 ")
+    assert table.loc["quick", "median max residual"] == "1.00e-16"  # not floored at 1e-3
+    assert table.loc["plain", "median max residual"] == "1.00e-04"
+    assert table.loc["quick", "prepare / runtime"] == "100 !"
+    assert table.loc["plain", "prepare / runtime"] == "0.1"
+    assert table.loc["quick", "success % (n)"] == "100 (20)"

@@ -137,8 +137,11 @@ def test_grid_cells_judge_the_call_time_against_half_the_period():
     assert cells.at["slow", "meet_rate"] == pytest.approx(19 / 20)
     assert cells.at["slow", "p999_s"] == pytest.approx(6e-4)  # the tail of the call time
     assert cells.at["fast", "p50_s"] == pytest.approx(20e-6)
-    at_1k, at_500 = grid_verdict(df)  # 0.6 ms misses 0.5 ms, meets 1 ms
-    assert at_1k["solver"].tolist() == ["fast"]
-    assert at_500["solver"].tolist() == ["fast", "slow"]
+    table = grid_verdict(df)  # 0.6 ms misses 0.5 ms, meets 1 ms
+    assert table[table["period_s"] == 1e-3]["solver"].tolist() == ["fast"]
+    assert table[table["period_s"] == 2e-3]["solver"].tolist() == ["fast", "slow"]
     df.loc[(df["solver"] == "fast") & (df["problem"].str.endswith("0003")), "success"] = False
-    assert grid_verdict(df)[0].empty  # one inaccurate problem of 20: fast is out
+    table = grid_verdict(df)  # one inaccurate problem of 20: fast is out
+    assert table[table["period_s"] == 1e-3].empty
+    assert recommendation(table) == ["transport, 1 kHz: k = 2: none",
+                                     "transport, 500 Hz: k = 2: slow"]

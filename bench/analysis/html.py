@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import html
+import re
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ import pandas as pd
 
 from bench.analysis.tables import fmt
 
-__all__ = ["render_html", "write_html", "table_html"]
+__all__ = ["markdown_blocks", "render_html", "table_html", "write_html"]
 
 _STYLE = """
 body{font-family:system-ui,sans-serif;max-width:1300px;margin:1em auto;padding:0 1em;
@@ -93,15 +94,17 @@ def _block(block: tuple) -> str:
         return f"<{kind}>{_esc(str(block[1]))}</{kind}>"
     if kind == "table":
         return table_html(block[1])
+    if kind == "ul":
+        return "<ul>" + "".join(f"<li>{_esc(str(item))}</li>" for item in block[1]) + "</ul>"
     if kind == "img":
         return _img_html(block[1], block[2] if len(block) > 2 else "")
     raise ValueError(f"unknown HTML block kind {kind!r}; use one of "
-                     f"{', '.join(_TEXT_TAGS)}, table, img.")
+                     f"{', '.join(_TEXT_TAGS)}, ul, table, img.")
 
 
 def render_html(title: str, blocks: Iterable[tuple]) -> str:
-    """The page as a string: blocks ("h1"|"h2"|"h3"|"p"|"pre", text), ("table", DataFrame),
-    ("img", png_path[, caption]).
+    """The page as a string: blocks ("h1"|"h2"|"h3"|"p"|"pre", text), ("ul", [items]),
+    ("table", DataFrame), ("img", png_path[, caption]).
 
     Raises:
         ValueError: an unknown block kind, or a plot file that does not exist.
@@ -121,3 +124,86 @@ def write_html(path: str | Path, title: str, blocks: Iterable[tuple]) -> Path:
     out = Path(path)
     out.write_text(render_html(title, blocks), encoding="utf-8")
     return out
+
+
+# --- the report's Markdown as blocks ---------------------------------------------------------
+_IMG = re.compile(r"^!\[(.*)\]\((\S+)\)$")
+_CELL_SPLIT = re.compile(r"(?<!\\)\|")
+
+
+def _md_text(text: str) -> str:
+    """Markdown cell or line text back to plain text (its HTML escapes and `\\|` undone;
+    bold marks dropped): escaped again when written."""
+    return html.unescape(text.replace("\\|", "|").replace("**", "")).strip()
+
+
+def _md_table(lines: list[str]) -> pd.DataFrame:
+    rows = [[_md_text(c) for c in _CELL_SPLIT.split(line.strip())[1:-1]] for line in lines]
+    head, body = rows[0], [r for r in rows[2:]]
+    return pd.DataFrame(body, columns=head)
+
+
+def markdown_blocks(text: str, folder: str | Path) -> list[tuple]:
+    """The blocks of the report's own Markdown (headings, bold titles, paragraphs, bullet
+    lists, quotes, GitHub tables, images beside it in `folder`): what `write_html` takes."""
+    blocks: list[tuple] = []
+    para: list[str] = []
+    lines = text.splitlines()
+
+    def flush() -> None:
+        if para:
+            blocks.append(("p", _md_text(" ".join(para))))
+            para.clear()
+
+    i = 0
+    while i < len(lines):
+        line = lines[i].rstrip()
+        kind = _line_kind(line)
+        if kind in ("table", "ul"):
+            flush()
+            j = i
+            while j < len(lines) and _line_kind(lines[j].rstrip()) == kind:
+                j += 1
+            chunk = lines[i:j]
+            blocks.append(("table", _md_table(chunk)) if kind == "table" else
+                          ("ul", [_md_text(x.strip()[2:]) for x in chunk]))
+            i = j
+            continue
+        if kind == "blank":
+            flush()
+        elif kind == "text":
+            para.append(line.strip().removeprefix("> "))
+        else:
+            flush()
+            blocks.append(_single(kind, line, Path(folder)))
+        i += 1
+    flush()
+    return blocks
+
+
+def _line_kind(line: str) -> str:
+    s = line.strip()
+    if not s:
+        return "blank"
+    if s.startswith("|"):
+        return "table"
+    if s.startswith("- "):
+        return "ul"
+    if s.startswith("#"):
+        return "heading"
+    if _IMG.match(s):
+        return "img"
+    if s.startswith("**") and s.endswith("**"):
+        return "title"
+    return "text"
+
+
+def _single(kind: str, line: str, folder: Path) -> tuple:
+    s = line.strip()
+    if kind == "heading":
+        level = min(len(s) - len(s.lstrip("#")), 3)
+        return (f"h{level}", _md_text(s.lstrip("#")))
+    if kind == "img":
+        alt, name = _IMG.match(s).groups()
+        return ("img", folder / name, _md_text(alt))
+    return ("h3", _md_text(s))

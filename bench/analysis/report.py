@@ -14,15 +14,17 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from bench.measure import metrics
-
+from bench.analysis import aggregates, stats, verdict
 from bench.analysis import scale as report_scale
+from bench.analysis import conditioning as report_conditioning
+from bench.analysis.header import header
+from bench.analysis.html import markdown_blocks, write_html
 from bench.analysis.plots import (
     NETWORK_PREFIX,
     mode_order,
@@ -39,6 +41,7 @@ from bench.analysis.results import (
     time_limit_of,
 )
 from bench.analysis.tables import fmt, markdown_table
+from bench.measure import metrics
 from solvers.base import PRESETS
 
 __all__ = ["load_results", "performance_profile", "sgm_table", "timing_table", "write_report"]
@@ -49,20 +52,6 @@ DEFAULT_TIME_LIMIT_S = 10.0
 SHIFTS_S = (metrics.WORK_SHIFT_S, metrics.QPBENCHMARK_SHIFT_S)
 #: Seed of every bootstrap interval in a report (the same CSV gives the same report).
 BOOTSTRAP_SEED = 0
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 
 
 # --- formatting -------------------------------------------------------------------------------
@@ -77,16 +66,15 @@ def _presets(df: pd.DataFrame) -> list[str]:
     return [p for p in PRESETS if p in present] + sorted(p for p in present if p not in PRESETS)
 
 
-def with_interval(values: Sequence[float] | np.ndarray, statistic: Callable = np.median,
-                  scale: float = 1e6) -> str:
-    """'v [lo, hi]': the statistic of the finite values (times `scale`, s -> us by default)
-    and its seeded 95% bootstrap interval."""
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
+def with_interval(values: Sequence[float] | np.ndarray | pd.Series, problems: pd.Series,
+                  kind: str = "median", shift: float = 0.0, scale: float = 1e6) -> str:
+    """'v [lo, hi]': the statistic (`stats.weighted`'s kind) of the finite values (one per
+    problem, times `scale`: s -> µs by default) and its 95% cluster-bootstrap interval
+    (problem sets resampled whole: bench.analysis.stats)."""
+    v = pd.Series(np.asarray(values, dtype=float), index=problems.index)
+    point, lo, hi = stats.cluster_interval(v, problems, kind, shift=shift)
+    if not np.isfinite(point):
         return "—"
-    lo, hi = metrics.bootstrap_interval(v, statistic, seed=BOOTSTRAP_SEED)
-    point = float(statistic(v[None, :], axis=1)[0])
     return f"{fmt(point * scale)} [{fmt(lo * scale)}, {fmt(hi * scale)}]"
 
 
@@ -171,10 +159,9 @@ def sgm_table(df: pd.DataFrame, preset: str, mode: str, time_limit_s: float
     table = pd.DataFrame(index=raw.index)
     table["success %"] = sub.groupby("solver")["success"].mean() * 100.0
     for shift in SHIFTS_S:
-        stat = metrics.sgm_statistic(shift)
         table[f"runtime mean, shift {_shift_label(shift)} [µs]"] = [
             with_interval(metrics.charged_runtimes(g["runtime"], g["success"], time_limit_s),
-                          stat) for _, g in sub.groupby("solver")]
+                          g["problem"], "sgm", shift) for _, g in sub.groupby("solver")]
         table[f"rank ({_shift_label(shift)})"] = ranks[shift]
     resid = {}
     for solver, g in sub.groupby("solver"):
@@ -203,16 +190,17 @@ def timing_table(df: pd.DataFrame, preset: str, mode: str) -> pd.DataFrame:
     for solver, g in sub.groupby("solver"):
         overhead = _us(g["call_time"]) - _us(g["runtime"])
         latency = _us(g["latency"])
+        p = g["problem"]
         rows[_warm_label(solver, mode)] = {
             "solves": len(g),
-            "runtime median": with_interval(_us(g["runtime"])),
-            "runtime mean": with_interval(_us(g["runtime"]), np.mean),
+            "runtime median": with_interval(_us(g["runtime"]), p),
+            "runtime mean": with_interval(_us(g["runtime"]), p, "mean"),
             "backend solve_time median": fmt(np.nanmedian(_us(g["solve_time"])) * 1e6
                                              if _us(g["solve_time"]).notna().any() else None),
-            "overhead median": with_interval(overhead),
+            "overhead median": with_interval(overhead, p),
             "prepare median": fmt(float(np.nanmedian(_us(g["prepare_time"]))) * 1e6
                                   if _us(g["prepare_time"]).notna().any() else None),
-            "latency median": with_interval(latency) if latency.notna().any() else "—",
+            "latency median": with_interval(latency, p) if latency.notna().any() else "—",
         }
     return pd.DataFrame.from_dict(rows, orient="index")
 
@@ -239,70 +227,34 @@ def failures_table(df: pd.DataFrame) -> pd.DataFrame:
             .rename("count").reset_index().set_index("solver"))
 
 # --- the report -------------------------------------------------------------------------------
-def _header(df: pd.DataFrame, meta: dict, csv_path: Path, time_limit_s: float,
-            limit_given: bool) -> str:
-    """Date, machine, BLAS threads, harness overhead, time limit, warnings, versions."""
-    machine = meta.get("machine") or {}
-    lines = ["# dualnet-bench report", "",
-             f"Results: `{csv_path.name}`, {len(df)} rows, {df['problem'].nunique()} problems "
-             f"({int((~df.drop_duplicates('problem')['feasible']).sum())} infeasible), "
-             f"{df['solver'].nunique()} solvers, presets {', '.join(_presets(df))}, "
-             f"modes {', '.join(mode_order(df))}.", ""]
-    facts = {"date": meta.get("date"), "CPU": machine.get("cpu"), "cores": machine.get("cores"),
-             "platform": machine.get("platform"), "Python": machine.get("python"),
-             "run wall time [s]": meta.get("wall_s"), "repeats per solve":
-             (meta.get("config") or {}).get("repeats")}
-    lines += [f"- {key}: {fmt(val) if isinstance(val, float) else val}"
-              for key, val in facts.items() if val is not None]
-    subsets = (meta.get("config") or {}).get("subsets") or {}
-    if subsets:
-        lines.append("- slow solvers on an evenly spread subset of each cell (problems per "
-                     "cell; their aggregates cover those only): "
-                     + ", ".join(f"{n} {c}" for n, c in sorted(subsets.items())))
-    blas = meta.get("blas_threads")
-    if blas:
-        lines.append("- BLAS threads: " + ", ".join(
-            f"{b.get('internal_api', '?')} {b.get('num_threads', '?')}" for b in blas))
-    overhead = meta.get("harness_overhead") or {}
-    if overhead:
-        lines.append("- harness overhead (null solver, per solve): " + ", ".join(
-            f"{key.removesuffix('_s')} {fmt(val * 1e6)} µs" for key, val in overhead.items()
-            if isinstance(val, (int, float))))
-    else:
-        lines.append("- harness overhead: not recorded in the meta file")
-    limit_note = "" if limit_given else " (not in the meta file; qpbenchmark's default)"
-    lines += [f"- time limit charged for a failed solve: {time_limit_s:g} s{limit_note}",
-              f"- hosts: {'; '.join(label for label, _ in host_groups(df))} (times are "
-              "compared only within one host and CPU)",
-              f"- intervals: 95% percentile bootstrap over the problems (seed "
-              f"{BOOTSTRAP_SEED}), in brackets", ""]
-    for warning in df.attrs.get("warnings", []):
-        lines.append(f"> Warning: {warning}\n")
-    versions = _versions_frame(meta)
-    if not versions.empty:
-        lines.append(_section("Library and backend versions", versions, index_name="package"))
-    return "\n".join(lines) + "\n"
-
-
-def _versions_frame(meta: dict) -> pd.DataFrame:
-    """Library versions (machine.libraries) and each solver's backend versions, one table."""
-    found: dict[str, str] = dict((meta.get("machine") or {}).get("libraries") or {})
-    for solver, backends in (meta.get("solvers") or {}).items():
-        for backend, version in (backends or {}).items():
-            if backend != "error":
-                found.setdefault(backend, str(version))
-            else:
-                found[f"{solver} (error)"] = str(version)
-    return pd.DataFrame({"version": pd.Series(found, dtype=str)}).sort_index()
-
-
 def _success_section(df: pd.DataFrame, preset: str) -> str:
     tol = PRESETS[preset].eps_abs if preset in PRESETS else math.nan
+    rates = success_table(df, preset)
+    sub = df[df["preset"] == preset].assign(
+        kind=lambda d: np.where(d["feasible"], "feasible", "infeasible"))
+    counts = sub.groupby(["solver", "mode", "kind"]).size()
+    shown = rates.astype(object).copy()
+    for col in rates.columns:
+        mode, kind = col.split(", ")
+        shown[col] = [f"{fmt(v, 4)} ({counts.get((s, mode, kind), 0)})" if pd.notna(v) else "—"
+                      for s, v in rates[col].items()]
     return _section(
-        f"Success rate (%) at preset {preset}", success_table(df, preset),
-        note=f"Feasible: found and primal/dual residual and duality gap <= {tol:g} "
-             "(recomputed from x). Infeasible: the solver reported infeasibility; an error, "
-             "time or iteration limit, or crash is a failure.", fmt=lambda v: fmt(v, 4))
+        f"Success rate (%) at preset {preset}", shown,
+        note=f"In brackets: the number of problems each rate rests on. Feasible: found and "
+             f"primal/dual residual and duality gap <= {tol:g} (recomputed from x). "
+             "Infeasible: the solver reported infeasibility; an error, time or iteration "
+             "limit, or crash is a failure.")
+
+
+def _verdict_section(df: pd.DataFrame) -> str:
+    """The verdict, from the rows of preset mid (else the first), warm start (else the first
+    mode), on the host with the most rows."""
+    presets, modes = _presets(df), mode_order(df)
+    preset = "mid" if "mid" in presets else presets[0]
+    mode = "warm" if "warm" in modes else modes[0]
+    where, rows = max(host_groups(df), key=lambda g: len(g[1]))
+    return verdict.grid_markdown(rows[(rows["preset"] == preset) & (rows["mode"] == mode)],
+                                 f"preset {preset}, {mode} start ({where})")
 
 
 def _timing_sections(df: pd.DataFrame, preset: str, time_limit_s: float, where: str
@@ -310,6 +262,9 @@ def _timing_sections(df: pd.DataFrame, preset: str, time_limit_s: float, where: 
     """Aggregates and per-call times of one preset on one host."""
     out = []
     for mode in mode_order(df[df["preset"] == preset]):
+        out += aggregates.sections(df[(df["preset"] == preset) & (df["mode"] == mode)],
+                                   f"at preset {preset}, {mode} start ({where})",
+                                   time_limit_s, lambda name, m=mode: _warm_label(name, m))
         table, raw = sgm_table(df, preset, mode, time_limit_s)
         moved = rank_changes(raw)
         change = ("The ranking changes with the shift: " + "; ".join(moved) + "."
@@ -357,8 +312,10 @@ def _scaling_sections(df: pd.DataFrame, preset: str, where: str) -> list[str]:
 
 
 def write_report(results_dir: str | Path = "results") -> Path:
-    """Write `report.md` and its PNG plots into `results_dir` from the results CSV there (and
-    the work-precision diagrams of precision.csv where a sweep left one there).
+    """Write `report.md`, its PNG plots and `report.html` (the same report in one
+    self-contained page) into `results_dir` from the results CSV there (and the
+    work-precision diagrams of precision.csv where a sweep left one there). The report opens
+    with the verdict.
 
     Raises:
         ValueError: no results CSV, or one without the expected columns (named).
@@ -371,8 +328,10 @@ def write_report(results_dir: str | Path = "results") -> Path:
     limit = time_limit_of(meta)
     time_limit_s = limit if limit is not None else DEFAULT_TIME_LIMIT_S
     folder = csv_path.parent
-    parts = [_header(df, meta, csv_path, time_limit_s, limit is not None)]
     groups = host_groups(df)
+    parts = ["# dualnet-bench report\n", _verdict_section(df),
+             header(df, meta, csv_path, time_limit_s, limit is not None, _presets(df),
+                    mode_order(df), [label for label, _ in groups])]
     scaling_preset = "mid" if "mid" in _presets(df) else _presets(df)[0]
     for preset in _presets(df):
         tol = PRESETS[preset].eps_abs if preset in PRESETS else math.nan
@@ -382,6 +341,7 @@ def write_report(results_dir: str | Path = "results") -> Path:
     for label, rows in groups:
         parts += _scaling_sections(rows, scaling_preset, label)
     parts.append(report_scale.section(groups, folder))  # runtime vs k: the scale grid
+    parts.append(report_conditioning.section(df, folder))  # success vs kappa: conditioning
     failures = failures_table(df)
     parts.append("## Failures\n")
     parts.append(_section("Unsuccessful solves per solver, preset, status and reason", failures)
@@ -392,7 +352,9 @@ def write_report(results_dir: str | Path = "results") -> Path:
 
         parts.append(precision.report_section(folder / "precision.csv", folder))
     report = folder / "report.md"
-    report.write_text("\n".join(parts))
+    text = "\n".join(parts)
+    report.write_text(text)
+    write_html(folder / "report.html", "dualnet-bench report", markdown_blocks(text, folder))
     return report
 
 

@@ -16,6 +16,7 @@ statistic turns each resample of ids into unit weights by hand.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -23,8 +24,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats as scipy_stats
 
-__all__ = ["BLOCK", "Design", "MIN_CLUSTERS", "Sample", "design", "distribution",
-           "interval", "rank_claims", "trajectory", "weighted"]
+__all__ = ["BLOCK", "Design", "MIN_CLUSTERS", "Sample", "cluster_interval", "design",
+           "distribution", "interval", "rank_claims", "trajectory", "weighted"]
 
 #: Fewest sets a group needs for the bootstrap to resample sets (else blocks within sets).
 MIN_CLUSTERS = 4
@@ -69,7 +70,7 @@ def design(problems: pd.Series, min_clusters: int = MIN_CLUSTERS, block: int = B
         text = (f"blocks of {block} consecutive samples in {n_sets} set"
                 f"{'s' if n_sets != 1 else ''}")
     codes, uniques = pd.factorize(labels)
-    return Design(dict(zip(names, codes.tolist())), len(uniques), text)
+    return Design(dict(zip(names, codes.tolist(), strict=True)), len(uniques), text)
 
 
 @dataclass(frozen=True)
@@ -90,8 +91,9 @@ class Sample:
 def weighted(sample: Sample, counts: np.ndarray, kind: str, q: float = 0.5,
              shift: float = 0.0) -> np.ndarray:
     """The statistic of `sample` under unit multiplicities `counts` (..., n_units): "mean",
-    "sgm" (shifted geometric mean, `shift`) or "quantile" (`q`, inverted CDF: the least value
-    whose weighted share reaches q). NaN where a resample leaves the solver no value."""
+    "sgm" (shifted geometric mean, `shift`), "median" (np.median's under unit weights) or
+    "quantile" (`q`, inverted CDF: the least value whose weighted share reaches q). NaN where
+    a resample leaves the solver no value."""
     counts = np.asarray(counts, dtype=float)
     if sample.values.size == 0:
         return np.full(counts.shape[:-1], np.nan)
@@ -103,15 +105,19 @@ def weighted(sample: Sample, counts: np.ndarray, kind: str, q: float = 0.5,
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = (counts @ sums) / (counts @ sizes)
         return np.exp(mean) - shift if kind == "sgm" else mean
-    if kind == "quantile":
+    if kind in ("quantile", "median"):
         order = np.argsort(sample.values, kind="stable")
         w = counts[..., sample.units[order]]
         cum = np.cumsum(w, axis=-1)
         total = cum[..., -1:]
-        idx = np.minimum((cum < q * total).sum(axis=-1), sample.values.size - 1)
-        out = sample.values[order][idx]
+        last = sample.values.size - 1
+        at = 0.5 if kind == "median" else q
+        out = sample.values[order][np.minimum((cum < at * total).sum(axis=-1), last)]
+        if kind == "median":  # the midpoint of the two middle values, as np.median
+            upper = sample.values[order][np.minimum((cum <= at * total).sum(axis=-1), last)]
+            out = 0.5 * (out + upper)
         return np.where(total[..., 0] > 0, out, np.nan)
-    raise ValueError(f"unknown statistic {kind!r}; use mean, sgm or quantile.")
+    raise ValueError(f"unknown statistic {kind!r}; use mean, sgm, median or quantile.")
 
 
 def distribution(stat: Callable[[np.ndarray], np.ndarray], n_units: int,
@@ -129,10 +135,26 @@ def distribution(stat: Callable[[np.ndarray], np.ndarray], n_units: int,
         counts = (sample[..., None] == ids).sum(axis=-2)
         return np.asarray(stat(counts))
 
-    res = scipy_stats.bootstrap((ids,), statistic, n_resamples=resamples, batch=500,
-                                vectorized=True, method="percentile",
-                                rng=np.random.default_rng(seed))
+    with warnings.catch_warnings():  # only the distribution is used: scipy's own interval
+        warnings.simplefilter("ignore", scipy_stats.DegenerateDataWarning)  # may be degenerate
+        res = scipy_stats.bootstrap((ids,), statistic, n_resamples=resamples, batch=500,
+                                    vectorized=True, method="percentile",
+                                    rng=np.random.default_rng(seed))
     return np.atleast_2d(res.bootstrap_distribution)
+
+
+def cluster_interval(values: pd.Series, problems: pd.Series, kind: str, q: float = 0.5,
+                     shift: float = 0.0) -> tuple[float, float, float]:
+    """(point, lo, hi) of one statistic of `values` (one per problem), sets resampled whole
+    (`design`); NaNs where there is no finite value."""
+    d = design(problems)
+    s = Sample.of(values, problems, d)
+    if s.values.size == 0:
+        return np.nan, np.nan, np.nan
+    point = float(weighted(s, np.ones(d.n_units), kind, q, shift))
+    dist = distribution(lambda c: weighted(s, c, kind, q, shift)[None], d.n_units)
+    lo, hi = interval(dist)
+    return point, float(lo[0]), float(hi[0])
 
 
 def interval(dist: np.ndarray, level: float = LEVEL) -> tuple[np.ndarray, np.ndarray]:

@@ -20,8 +20,8 @@ import pandas as pd
 
 from bench.analysis.tables import cell, fmt, markdown_rows
 
-__all__ = ["CELL_COLUMNS", "VERDICT_COLUMNS", "recommendation", "verdict_markdown",
-           "verdict_table", "period_label"]
+__all__ = ["CELL_COLUMNS", "VERDICT_COLUMNS", "grid_cells", "grid_markdown", "grid_verdict",
+           "period_label", "recommendation", "verdict_markdown", "verdict_table"]
 
 #: The columns of a per-cell summary (the input of `verdict_table`).
 CELL_COLUMNS = ("family", "k", "period_s", "solver", "n", "meet_rate", "p50_s", "p999_s",
@@ -125,7 +125,7 @@ def recommendation(table: pd.DataFrame) -> list[str]:
     for (_, family, period), g in every.groupby(["_order", "family", "period_s"], sort=True):
         g = g.sort_values("k")
         ks = [int(k) for k in g["k"]]
-        best = list(zip(ks, g["solver"].astype(str)))
+        best = list(zip(ks, g["solver"].astype(str), strict=True))
         parts = [f"{_k_range(run, ks)}: {name}" for run, name in _runs(best)]
         lines.append(f"{family}, {period_label(period)}: " + "; ".join(parts))
     return lines
@@ -142,10 +142,11 @@ def _entry(row: pd.Series) -> str:
             f"{_us(row['p999_hi_s'])}] µs, {fmt(rate, 5)}% of {int(row['n'])}")
 
 
-def verdict_markdown(table: pd.DataFrame) -> str:
-    """The verdict as Markdown of at most one screen: the recommendation lines, then one table
-    row per (family, k, period) with the first `SHOWN` solvers (p99.9 [interval], the meet
-    rate and n) and the count of the other qualifying ones."""
+def verdict_markdown(table: pd.DataFrame, periods: Sequence[float] | None = None) -> str:
+    """The verdict as Markdown of at most one screen: the recommendation lines (every
+    period), then a titled table, one row per (family, k, period) of `periods` (None: all),
+    with the first `SHOWN` solvers (p99.9 [interval], the meet rate and n) and the count of
+    the other qualifying ones."""
     min_rate = table.attrs.get("min_rate", 0.999)
     lines = ["**Recommendation** (first-ranked solver per range of k; p99.9 latency within "
              f"the budget in >= {fmt(100 * min_rate, 4)}% of calls at the preset's accuracy)",
@@ -159,6 +160,8 @@ def verdict_markdown(table: pd.DataFrame) -> str:
     unmet = _unmet(table).assign(rank=np.nan)
     allg = pd.concat([table[_GROUP + ["rank"]], unmet], ignore_index=True)
     allg = allg.assign(_order=_natural(allg["family"]))
+    if periods is not None:
+        allg = allg[allg["period_s"].isin(list(periods))]
     for (_, family, k, period), _ in allg.groupby(["_order"] + _GROUP, sort=True):
         g = table[(table["family"] == family) & (table["k"] == k)
                   & (table["period_s"] == period)].sort_values("rank")
@@ -170,7 +173,10 @@ def verdict_markdown(table: pd.DataFrame) -> str:
                      str(max(len(g) - SHOWN, 0))])
     head = ["family", "k", "rate", *[f"#{i + 1}: p99.9 [95% CI], met" for i in range(SHOWN)],
             "more"]
-    return "\n".join(lines) + "\n\n" + markdown_rows(head, rows) + "\n"
+    shown_at = sorted(set(allg["period_s"]))
+    title = ("**Qualifying solvers ranked by p99.9 latency, at "
+             + ", ".join(period_label(p) for p in shown_at) + "**")
+    return "\n".join(lines) + f"\n\n{title}\n\n" + markdown_rows(head, rows) + "\n"
 
 
 # --- the verdict of the grid ------------------------------------------------------------------
@@ -206,18 +212,12 @@ def grid_cells(df: pd.DataFrame, period_s: float, budget_frac: float = BUDGET_FR
     budget = budget_frac * period_s
     rows = []
     for (family, k, solver), g in frame.groupby(["family", "k", "solver"], sort=True):
-        d = stats.design(g["problem"])
-        s = stats.Sample.of(g["call"], g["problem"], d)
-        ones = np.ones(d.n_units)
-        dist = stats.distribution(lambda c: stats.weighted(s, c, "quantile", q=0.999)[None],
-                                  d.n_units)
-        lo, hi = stats.interval(dist)
+        p999, lo, hi = stats.cluster_interval(g["call"], g["problem"], "quantile", q=0.999)
+        p50 = stats.cluster_interval(g["call"], g["problem"], "median")[0]
         ok = g["success"].astype(bool)
         rows.append({"family": family, "k": int(k), "period_s": period_s, "solver": solver,
                      "n": len(g), "meet_rate": float((ok & (g["call"] <= budget)).mean()),
-                     "p50_s": float(stats.weighted(s, ones, "quantile", q=0.5)),
-                     "p999_s": float(stats.weighted(s, ones, "quantile", q=0.999)),
-                     "p999_lo_s": float(lo[0]), "p999_hi_s": float(hi[0]),
+                     "p50_s": p50, "p999_s": p999, "p999_lo_s": lo, "p999_hi_s": hi,
                      "accurate": bool(ok.mean() >= min_rate)})
     return pd.DataFrame(rows, columns=list(CELL_COLUMNS))
 
@@ -235,13 +235,13 @@ def mark_subsets(cells: pd.DataFrame) -> pd.DataFrame:
 
 
 def grid_verdict(df: pd.DataFrame, periods: Sequence[float] = CONTROL_PERIODS_S,
-                 budget_frac: float = BUDGET_FRAC, min_rate: float = 0.999
-                 ) -> list[pd.DataFrame]:
-    """The verdict table of the rows (one preset and mode) at each control period, solvers
+                 budget_frac: float = BUDGET_FRAC, min_rate: float = 0.999) -> pd.DataFrame:
+    """The verdict table of the rows (one preset and mode) at every control period, solvers
     on a subset of the problems marked (`mark_subsets`)."""
     cells = grid_cells(df, periods[0], budget_frac, min_rate)
-    return [verdict_table(mark_subsets(grid_cells_at(df, cells, p, budget_frac)), min_rate)
-            for p in periods]
+    every = pd.concat([grid_cells_at(df, cells, p, budget_frac) for p in periods],
+                      ignore_index=True)
+    return verdict_table(mark_subsets(every), min_rate)
 
 
 def grid_cells_at(df: pd.DataFrame, cells: pd.DataFrame, period_s: float,
@@ -250,5 +250,20 @@ def grid_cells_at(df: pd.DataFrame, cells: pd.DataFrame, period_s: float,
     frame = df.assign(family=verdict_family(df), call=_call_time(df))
     meet = (frame["success"].astype(bool) & (frame["call"] <= budget_frac * period_s))
     rate = meet.groupby([frame["family"], frame["k"], frame["solver"]]).mean()
-    keys = list(zip(cells["family"], cells["k"], cells["solver"]))
+    keys = list(zip(cells["family"], cells["k"], cells["solver"], strict=True))
     return cells.assign(period_s=period_s, meet_rate=[float(rate[key]) for key in keys])
+
+
+def grid_markdown(rows: pd.DataFrame, where: str) -> str:
+    """The grid report's opening section: the verdict of `rows` (one preset and mode, named
+    by `where`) at each control period (the table at the shortest), with how it was judged."""
+    lines = ["## Verdict: which solver for a control loop", "",
+             f"From the grid's rows at {where}: a problem meets the loop when it is solved to "
+             "the preset's tolerance and its whole call (call_time: each problem's median "
+             f"over its calls) takes at most {fmt(BUDGET_FRAC)} of the control period. p50 "
+             "and p99.9 over the problems of a cell (below 1000 problems the p99.9 is their "
+             "maximum) with the p99.9's 95% interval, problem sets resampled whole. "
+             f"{SUBSET_MARK}: run on a subset of the cell's problems. Per-tick tails in "
+             "closed loop: `dualnet-bench realtime`.", "",
+             verdict_markdown(grid_verdict(rows), periods=CONTROL_PERIODS_S[:1])]
+    return "\n".join(lines) + "\n"
