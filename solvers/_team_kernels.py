@@ -47,6 +47,8 @@ from solvers._dualnet_kernels import (
 )
 
 TIME_LIMIT = 3
+#: Kinds of bad input `check_inputs` names (its code is 8 arm + kind).
+BAD_J, BAD_V, BAD_BOUND, CROSSED = 1, 2, 3, 4
 #: Steps between two looks at the clock under a time limit (~1-10 ms at these sizes).
 CHUNK = CERT_EVERY * 2048
 
@@ -243,6 +245,28 @@ def team_parallel(J, lo, hi, V, B, W):
         B[times0 + i] = now(ts) - t if measure else math.nan
     _summarise(B, k, at)
     B[SOLVE_TIME] = now(W[0, 2:4]) - start
+
+
+@njit(cache=True)
+def check_inputs(J, lo, hi, V, W):
+    """0 when every arm's J_i, v_i and bounds are finite with lower <= upper, else the first
+    fault as 8 i + kind (`BAD_J`, `BAD_V`, `BAD_BOUND`, `CROSSED`) for arm i: a thin caller's
+    guard before the team kernel, at a fraction of numpy's cost on small teams."""
+    k, n, _ = J.shape
+    for i in range(k):
+        m = W[i, 0]
+        for a in range(n):
+            if not math.isfinite(V[i, a]):
+                return 8 * i + BAD_V
+            for j in range(m):
+                if not math.isfinite(J[i, a, j]):
+                    return 8 * i + BAD_J
+        for j in range(m):
+            if not (math.isfinite(lo[i, j]) and math.isfinite(hi[i, j])):
+                return 8 * i + BAD_BOUND
+            if lo[i, j] > hi[i, j]:
+                return 8 * i + CROSSED
+    return 0
 
 
 def workspace(ms: tuple[int, ...], n: int) -> tuple[np.ndarray, np.ndarray, tuple]:

@@ -83,6 +83,7 @@ from solvers.base import (
     check_options,
 )
 from solvers.problem import CoopQP, g
+from solvers.team_api import NetworkTeam, compiled
 
 __all__ = ["DualNet", "DualNetParallel", "DualNetRK4",
            "ModuleRun", "default_step", "euler_numpy", "extrapolate_numpy", "g", "module_field",
@@ -207,44 +208,18 @@ def _positive(options: dict[str, Any], key: str, default: float | None) -> float
     return float(value)
 
 
-class _Space:
-    """The per-shape workspace of the team kernel (layout in `solvers._team_kernels`) and the
-    compiled entry point that takes it (numba's type dispatch done once, here)."""
-
-    __slots__ = ("B", "W", "y", "x", "z", "prev", "end", "its", "codes", "times", "teps",
-                 "call")
-
-    def __init__(self, qp: CoopQP, solver: DualNet) -> None:
-        self.B, self.W, at = team.workspace(qp.ms, qp.n)
-        y, x, z, its, codes, times, teps, end, prev, _, _ = at
-        k, kn = qp.k, qp.k * qp.n
-        self.y, self.x, self.z = slice(y, x), slice(x, z), slice(z, its)
-        self.prev, self.end = slice(prev, prev + kn), end
-        self.its, self.codes = slice(its, its + k), slice(codes, codes + k)
-        self.times, self.teps = slice(times, times + k), slice(teps, teps + k)
-        B = self.B
-        B[team.TOL], B[team.GAP_TOL] = solver.tol, solver.tol / k
-        B[team.STEP] = solver.step or 0.0
-        B[team.MAX_ITER_SLOT] = solver.max_iter
-        B[team.BUDGET] = solver.budget_time_eps or 0.0
-        B[team.MEASURE] = float(solver.latency)
-        B[team.RK4] = float(solver.integrator == "rk4")
-        self.limit(solver.time_limit_s)
-        self.call = _entry(solver.kernel, qp, self)
-
-    def limit(self, seconds: float | None) -> None:
-        self.B[team.LIMIT] = seconds or 0.0
+def _entry(kernel: CPUDispatcher, qp: CoopQP):
+    """The compiled team kernel for the types of `CoopQP.team`'s arrays and a workspace (the
+    same for every QP: looked up once per kernel)."""
+    entry = _ENTRIES.get(kernel)
+    if entry is None:
+        t = qp.team
+        B, W, _ = team.workspace((qp.n,), qp.n)  # for their types
+        entry = _ENTRIES[kernel] = compiled(kernel, (t.J, t.lower, t.upper, t.targets, B, W))
+    return entry
 
 
-def _entry(kernel: CPUDispatcher, qp: CoopQP, space: _Space):
-    """The compiled function for the kernel's argument types (compiled here if new): calling it
-    skips numba's per-call type dispatch (~0.3 us); the types are the same for every QP."""
-    t = qp.team
-    args = (t.J, t.lower, t.upper, t.targets, space.B, space.W)
-    sig = tuple(numba.typeof(a) for a in args)
-    if sig not in kernel.overloads:
-        kernel.compile(sig)
-    return kernel.overloads[sig].entry_point
+_ENTRIES: dict[CPUDispatcher, Any] = {}
 
 
 class DualNet(Solver):
@@ -288,49 +263,67 @@ class DualNet(Solver):
         if not isinstance(self.latency, bool):
             raise ValueError(f"dualnet option latency must be True or False, got "
                              f"{self.latency!r}.")
-        self._spaces: dict[tuple, _Space] = {}
+        self._teams: dict[tuple, NetworkTeam] = {}
 
     def _time_limit_changed(self) -> None:
-        for space in getattr(self, "_spaces", {}).values():
-            space.limit(self.time_limit_s)
+        for net in getattr(self, "_teams", {}).values():
+            net.limit(self.time_limit_s)
+
+    def _new_team(self, qp: CoopQP) -> NetworkTeam:
+        """The workspace of a new team shape (`solvers.team_api.NetworkTeam`)."""
+        return NetworkTeam(qp.ms, qp.n, tol=self.tol, max_iter=self.max_iter,
+                           budget_time_eps=self.budget_time_eps, step=self.step,
+                           rk4=self.integrator == "rk4", latency=self.latency,
+                           time_limit_s=self.time_limit_s)
 
     # --- the protocol ------------------------------------------------------------------------
     def prepare(self, qp: CoopQP, start: WarmStart) -> tuple:
-        """The shape's workspace with the start state written in: lambda_k (cold: 0) and,
-        to extrapolate, lambda_{k-1}; the team's padded arrays (`CoopQP.team`)."""
+        """The shape's workspace (None: not made yet, `run` makes it) with the start state
+        written in: lambda_k (cold: 0) and, to extrapolate, lambda_{k-1}; the compiled kernel;
+        the team's padded arrays (`CoopQP.team`)."""
         t = qp.team
         key = (t.J.shape, t.ms.data.tobytes())  # cheaper than qp.shape at large k
-        space = self._spaces.get(key)
-        if space is None:
-            space = self._spaces[key] = _Space(qp, self)
-        B = space.B
+        net = self._teams.get(key)
+        if net is not None:
+            self._write_start(net, start)
+        return net, _entry(self.kernel, qp), key, qp, start
+
+    def _write_start(self, net: NetworkTeam, start: WarmStart) -> None:
+        B = net.B
         if start.y is None:
-            B[space.y] = 0.0
+            net.lam[:] = 0.0
             B[team.PREDICT] = 0.0
         else:
-            B[space.y] = start.y
+            net.lam[:] = start.y
             predict = start.y_prev is not None and self.warm_mode == "extrapolate"
             if predict:
-                B[space.prev] = start.y_prev
+                net.previous[:] = start.y_prev
             B[team.PREDICT] = predict
-        return space, t.J, t.lower, t.upper, t.targets
 
-    def run(self, job: tuple) -> _Space:
-        """One compiled call for the whole team; its answer stays in the workspace."""
-        space, J, lo, hi, V = job
-        space.call(J, lo, hi, V, space.B, space.W)
-        return space
+    def run(self, job: tuple) -> NetworkTeam:
+        """Timed: the workspace's set-up on a new shape (as a peer's construction is timed),
+        then one compiled call for the whole team; its answer stays in the workspace."""
+        net, call, key, qp, start = job
+        if net is None:
+            net = self._teams[key] = self._new_team(qp)
+            self._write_start(net, start)
+        t = qp.team
+        call(t.J, t.lower, t.upper, t.targets, net.B, net.W)
+        return net
 
-    def convert(self, space: _Space) -> Outcome:
+    def convert(self, net: NetworkTeam) -> Outcome:
         """Untimed, right after `run` (no call in between): one copy of the answer block, x,
         y and z_box as views of it, the modules' extras."""
-        out = space.B[:space.end].copy()
+        res = net.result()
+        out, (y, x, z, its, codes, times, teps) = res.block, net.at[:7]
         head = out[:team.HEAD].tolist()
         status = int(head[team.STATUS])
-        codes = None if status == kernels.OPTIMAL else out[space.codes].astype(np.int64)
-        extras = self._module_extras(out[space.its].astype(np.int64), codes, out[space.times],
-                                     out[space.teps], head[team.TIME_EPS], head[team.LATENCY])
-        return Outcome(STATUS_NAMES[status], out[space.x], out[space.y], out[space.z],
+        k = net.k
+        codes = None if status == kernels.OPTIMAL else out[codes:codes + k].astype(np.int64)
+        extras = self._module_extras(out[its:its + k].astype(np.int64), codes,
+                                     out[times:times + k], out[teps:teps + k],
+                                     head[team.TIME_EPS], head[team.LATENCY])
+        return Outcome(STATUS_NAMES[status], out[x:z], out[y:x], out[z:its],
                        int(head[team.ITERATIONS]), head[team.SOLVE_TIME], extras)
 
     def finish(self, qp: CoopQP, out: Outcome, runtime: float, prepare_time: float,
@@ -364,6 +357,7 @@ class DualNetParallel(DualNet):
     """
 
     name: ClassVar[str] = "dualnet-parallel"
+    slow_subset: ClassVar[int | None] = 5
     kernel: ClassVar[CPUDispatcher] = team.team_parallel
     _OPTIONS: ClassVar[tuple[str, ...]] = DualNet._OPTIONS + ("threads",)
 
@@ -386,6 +380,7 @@ class DualNetRK4(DualNet):
     """Classical RK4 on the network's state equation (14a), compiled."""
 
     name: ClassVar[str] = "dualnet-rk4"
+    slow_subset: ClassVar[int | None] = 5
     integrator: ClassVar[str] = "rk4"
 
 
@@ -393,6 +388,7 @@ def factory(cls: type[DualNet]):
     """The registry's factory for a DualNet class (`solvers.make(name, preset, **options)`)."""
     def make(preset: str | Tolerance = "mid", **options: Any) -> DualNet:
         return cls(preset, **options)
+    make.solver_class = cls  # solvers.info reads the traits
     return make
 
 

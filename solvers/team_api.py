@@ -1,0 +1,302 @@
+"""The network (eq. 14) and DAQP as a control loop calls them: one object per team shape.
+
+    from solvers.team_api import NetworkTeam, DaqpTeam
+
+    net = NetworkTeam(ms=(6, 6), n=3, tol=1e-6)     # once per team shape (k = 2 arms here)
+    x = net.solve(J, v, lower, upper)               # every period: one compiled call
+    net.lam, net.status, net.iterations             # lambda_i stacked, status word, steps
+    res = net.result()                              # lazy: one copy now, the rest on access
+
+- J: k arrays J_i (n, m_i), or one (k, n, m) array when every arm has m joints;
+- v: (n,) for all arms (the paper's v_d) or (k, n), row i arm i's task;
+- lower, upper: k arrays (m_i,), or (k, m) arrays.
+
+`solve` copies them into the object's own buffers (`J`, `v`, `lower`, `upper`, padded to
+m_max = max m_i: a padded joint has J = 0 and bounds [0, 0]), checks them, makes one compiled
+call and returns x (sum m_i,), a view of the object's buffer that the next solve overwrites.
+A controller may also write into those buffers itself and call `solve()` with no arguments.
+Bad input (a wrong shape, NaN or inf, lower > upper) is one ValueError sentence, raised before
+the solver runs: the history is left as it was (a wrong shape copies nothing; data with NaN
+stays in the buffers until the next one is copied in).
+
+Warm start from the object's own history: `NetworkTeam` starts each module from the guarded
+prediction 2 lambda_k - lambda_{k-1} once two periods are behind it (from lambda_k after one;
+`solvers._dualnet_kernels.extrapolate`), `DaqpTeam` from its own last working set (DAQP keeps
+it between solves). `reset()` forgets the history: the next solve is cold (lambda = 0, or
+DAQP's equalities alone). After an infeasible answer the next solve is cold too.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import daqp
+import numba
+import numpy as np
+from numba.core.registry import CPUDispatcher
+
+from solvers import _team_kernels as team
+
+STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
+_FAULTS = {team.BAD_J: "J_{i} has NaN or inf entries", team.BAD_V: "v for arm {i} has NaN or "
+           "inf entries", team.BAD_BOUND: "the bounds of arm {i} have NaN or inf entries",
+           team.CROSSED: "lower > upper for arm {i}"}
+_DAQP_STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -4: "max_iter", -7: "time_limit"}
+
+
+def compiled(kernel: CPUDispatcher, args: tuple) -> Any:
+    """The compiled function of `kernel` for the types of `args` (compiled here if new):
+    calling it skips numba's per-call type dispatch (~0.3 us)."""
+    sig = tuple(numba.typeof(a) for a in args)
+    if sig not in kernel.overloads:
+        kernel.compile(sig)
+    return kernel.overloads[sig].entry_point
+
+
+class TeamBuffers:
+    """A team shape's input buffers (padded) and the copy of J, v, bounds into them."""
+
+    def __init__(self, ms: Sequence[int], n: int) -> None:
+        self.ms, self.n, self.k = tuple(int(m) for m in ms), int(n), len(ms)
+        if self.k < 1 or self.n < 1 or min(self.ms) < self.n:
+            raise ValueError(f"a team needs k >= 1 arms with m_i >= n >= 1 joints, got "
+                             f"ms = {self.ms}, n = {self.n}.")
+        width = max(self.ms)
+        self.uniform = len(set(self.ms)) == 1
+        self.J = np.zeros((self.k, self.n, width))
+        self.v = np.zeros((self.k, self.n))
+        self.lower, self.upper = np.zeros((self.k, width)), np.zeros((self.k, width))
+        self._vshape = (self.n,)
+        self._Jv = [self.J[i, :, :m] for i, m in enumerate(self.ms)]
+        self._lov = [self.lower[i, :m] for i, m in enumerate(self.ms)]
+        self._hiv = [self.upper[i, :m] for i, m in enumerate(self.ms)]
+
+    def copy_in(self, J: Any, v: Any, lower: Any, upper: Any) -> None:
+        """J, v, bounds into the buffers; every shape is checked (a ValueError sentence)
+        before anything is copied."""
+        if type(v) is not np.ndarray:
+            v = np.asarray(v, dtype=float)
+        if v.shape != self._vshape and v.shape != self.v.shape:
+            raise ValueError(f"v must have shape ({self.n},) or ({self.k}, {self.n}), got "
+                             f"{v.shape}.")
+        pairs = [(self.v, v)]
+        self._arms(pairs, self.J, self._Jv, J, "J")
+        self._arms(pairs, self.lower, self._lov, lower, "lower")
+        self._arms(pairs, self.upper, self._hiv, upper, "upper")
+        for dst, src in pairs:
+            np.copyto(dst, src)
+
+    def _arms(self, pairs: list, whole: np.ndarray, views: list, value: Any,
+              what: str) -> None:
+        """(destination, source) pairs for `value`: arm i's array into views[i] (its unpadded
+        part of `whole`), or one stacked array of whole's shape when every arm has the same
+        m."""
+        if type(value) is np.ndarray and value.ndim == whole.ndim:
+            if value.shape != whole.shape or not self.uniform:
+                raise ValueError(f"{what} as one array must have shape {whole.shape} (a team "
+                                 f"of equal arms), got {value.shape}.")
+            pairs.append((whole, value))
+            return
+        if len(value) != self.k:
+            raise ValueError(f"{what} has {len(value)} entries but the team has k = {self.k} "
+                             "arms.")
+        for i, dst in enumerate(views):
+            part = value[i]
+            if type(part) is not np.ndarray:
+                part = np.asarray(part, dtype=float)
+            if part.shape != dst.shape:
+                raise ValueError(f"{what}[{i}] must have shape {dst.shape}, got "
+                                 f"{part.shape}.")
+            pairs.append((dst, part))
+
+    def check(self, W: np.ndarray) -> None:
+        """NaN, inf or lower > upper anywhere: one ValueError sentence naming the arm."""
+        code = self._check(self.J, self.lower, self.upper, self.v, W)
+        if code:
+            i, kind = divmod(code, 8)
+            raise ValueError(_FAULTS[kind].format(i=i) + "; the team was not solved.")
+
+    def _check(self, *args: np.ndarray) -> int:
+        self._check = compiled(team.check_inputs, args)  # once: then the entry itself
+        return self._check(*args)
+
+
+class NetworkTeam(TeamBuffers):
+    """The whole team of the network (eq. 14) in one compiled call per period, on its own
+    workspace (`solvers._team_kernels`: B, W); see the module docstring for the calls.
+
+    Options: tol (each module stops when |J_i theta_dot_i - v_i|_inf <= tol and
+    |lambda_i^T r_i| <= tol / k, `solvers.dualnet`), max_iter (per module), budget_time_eps
+    (network time per module, units of eps), step (alpha = h / eps; None: from |J_i|_2),
+    rk4 (RK4 instead of Euler), latency (measure each module's wall time), time_limit_s,
+    threads (None: the serial kernel; an integer: the prange kernel on that many threads).
+    """
+
+    def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
+                 max_iter: int = 200_000, budget_time_eps: float | None = None,
+                 step: float | None = None, rk4: bool = False, latency: bool = False,
+                 time_limit_s: float | None = None, threads: int | None = None,
+                 check: bool = True) -> None:
+        super().__init__(ms, n)
+        self.B, self.W, at = team.workspace(self.ms, self.n)
+        y, x, z, its, codes, times, teps, self.end, prev, _, _ = at
+        self._lam, self._x, self._mu = self.B[y:x], self.B[x:z], self.B[z:its]
+        self._prev = self.B[prev:prev + self.k * self.n]
+        self.at, self.threads, self.checks = at, threads, check
+        B = self.B
+        B[team.TOL], B[team.GAP_TOL] = tol, tol / self.k
+        B[team.STEP], B[team.MAX_ITER_SLOT] = step or 0.0, max_iter
+        B[team.BUDGET], B[team.RK4] = budget_time_eps or 0.0, float(rk4)
+        B[team.MEASURE] = float(latency)
+        self.limit(time_limit_s)
+        self.kernel = team.team if threads is None else team.team_parallel
+        self.periods = 0
+
+    def _call(self, *args: np.ndarray) -> None:
+        self._call = compiled(self.kernel, args)  # once: then the entry itself
+        self._call(*args)
+
+    def limit(self, seconds: float | None) -> None:
+        """The time limit of each solve (None: none)."""
+        self.B[team.LIMIT] = seconds or 0.0
+
+    def reset(self) -> None:
+        """Forget the history: the next solve starts cold (lambda = 0)."""
+        self.periods = 0
+
+    def start(self) -> None:
+        """The start state of this period from the history (cold, lambda_k, or predicted)."""
+        B, periods = self.B, self.periods
+        if periods == 0:
+            self._lam[:] = 0.0
+        elif periods == 1:
+            self._prev[:] = self._lam  # lambda_{k-1} for the next period's prediction
+        B[team.PREDICT] = float(periods >= 2)
+
+    def solve(self, J: Any = None, v: Any = None, lower: Any = None,
+              upper: Any = None) -> np.ndarray:
+        """x of QP (5) for this period's data (None: the buffers as they are)."""
+        if J is not None:
+            self.copy_in(J, v, lower, upper)
+        if self.checks:
+            self.check(self.W)
+        self.start()
+        if self.threads is not None:
+            numba.set_num_threads(self.threads)
+        self._call(self.J, self.lower, self.upper, self.v, self.B, self.W)
+        self.periods = 0 if self.B[team.STATUS] == 1 else self.periods + 1
+        return self._x
+
+    @property
+    def lam(self) -> np.ndarray:
+        """The lambda_i stacked (k n,): the state the modules ended in (a view)."""
+        return self._lam
+
+    @property
+    def previous(self) -> np.ndarray:
+        """lambda_{k-1}, the state the prediction 2 lambda_k - lambda_{k-1} starts from."""
+        return self._prev
+
+    @property
+    def status(self) -> str:
+        return STATUS_NAMES[int(self.B[team.STATUS])]
+
+    @property
+    def iterations(self) -> int:
+        """The most steps any module took."""
+        return int(self.B[team.ITERATIONS])
+
+    def result(self) -> TeamResult:
+        """This period's answer, kept (one copy of the answer block; the rest on access)."""
+        return TeamResult(self.B[:self.end].copy(), self.at, self.k)
+
+
+class TeamResult:
+    """One period's answer of a `NetworkTeam`, read from its copy of the answer block."""
+
+    __slots__ = ("block", "at", "k")
+
+    def __init__(self, block: np.ndarray, at: tuple, k: int) -> None:
+        self.block, self.at, self.k = block, at, k
+
+    def _part(self, a: int, b: int) -> np.ndarray:
+        return self.block[self.at[a]:self.at[b]]
+
+    x = property(lambda self: self._part(1, 2), doc="theta_dot stacked (eq. 14b)")
+    lam = property(lambda self: self._part(0, 1), doc="lambda_i stacked (eq. 14a)")
+    mu = property(lambda self: self._part(2, 3), doc="box multipliers (eq. 9)")
+    status = property(lambda self: STATUS_NAMES[int(self.block[team.STATUS])])
+    iterations = property(lambda self: int(self.block[team.ITERATIONS]))
+    latency = property(lambda self: float(self.block[team.LATENCY]),
+                       doc="the slowest module's measured wall time (NaN: not measured)")
+    module_iterations = property(lambda self: self._part(3, 4).astype(np.int64))
+    module_status = property(lambda self: [STATUS_NAMES[int(c)] for c in self._part(4, 5)])
+    module_times = property(lambda self: self._part(5, 6))
+
+
+class DaqpTeam(TeamBuffers):
+    """DAQP on the same QP (5) through one `daqp.Model` on preallocated buffers: H = I, f = 0,
+    A = blockdiag(J_i), the simple bounds, then the equalities (sense 5); each solve updates
+    A and the bounds in place and resumes from the Model's own last working set.
+
+    settings: DAQP's own (default primal_tol = dual_tol = tol).
+    """
+
+    def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
+                 **settings: Any) -> None:
+        super().__init__(ms, n)
+        N, kn = sum(self.ms), self.k * self.n
+        self.N = N
+        self.H, self.f, self.A = np.eye(N), np.zeros(N), np.zeros((kn, N))
+        self.bu, self.bl = np.zeros(N + kn), np.zeros(N + kn)
+        self.sense = np.zeros(N + kn, dtype=np.int32)
+        self.sense[N:] = 5
+        self.model = daqp.Model()
+        self.model.settings = {"primal_tol": tol, "dual_tol": tol, **settings}
+        self._W = team.workspace(self.ms, self.n)[1]
+        self._cols = np.cumsum((0,) + self.ms)
+        self._set, self._cold = False, True
+        self.x, self.lam, self.mu = np.zeros(N), np.zeros(kn), np.zeros(N)
+        self.flag, self.iterations = 0, 0
+
+    def reset(self) -> None:
+        """Forget the working set: the next solve starts from the equalities alone."""
+        self._cold = True
+
+    def load(self) -> None:
+        """The buffers into DAQP's A and bounds (blockdiag J_i; bounds then v_i twice)."""
+        n, N, c = self.n, self.N, self._cols
+        for i, m in enumerate(self.ms):
+            self.A[i * n:(i + 1) * n, c[i]:c[i + 1]] = self.J[i, :, :m]
+            self.bu[c[i]:c[i + 1]] = self.upper[i, :m]
+            self.bl[c[i]:c[i + 1]] = self.lower[i, :m]
+        self.bu[N:] = self.v.ravel()
+        self.bl[N:] = self.bu[N:]
+
+    def solve(self, J: Any = None, v: Any = None, lower: Any = None,
+              upper: Any = None) -> np.ndarray:
+        """x of QP (5) for this period's data (None: the buffers as they are)."""
+        if J is not None:
+            self.copy_in(J, v, lower, upper)
+        self.check(self._W)
+        self.load()
+        if not self._set:
+            flag, _ = self.model.setup(self.H, self.f, self.A, self.bu, self.bl, self.sense)
+            if flag < 0:  # e.g. -6: an overdetermined start (fixed joints); no answer
+                self.flag, self.iterations = flag, 0
+                self.x = np.full(self.N, np.nan)
+                return self.x
+            self._set = True
+        else:
+            self.model.update(A=self.A, bupper=self.bu, blower=self.bl,
+                              sense=self.sense if self._cold else None)
+        x, _, self.flag, info = self.model.solve()
+        lam, N = info["lam"], self.N
+        self.x, self.lam, self.mu, self.iterations = x, lam[N:], lam[:N], info["iterations"]
+        self._cold = self.flag == -1
+        return x
+
+    @property
+    def status(self) -> str:
+        return _DAQP_STATUS.get(self.flag, "error")

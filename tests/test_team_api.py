@@ -1,0 +1,165 @@
+"""The thin controller API (`solvers.team_api`): the network's answers are the registered
+solver's bit for bit, DAQP's are the exact ones, and bad input is one ValueError before any
+solve, leaving the state as it was."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import solvers
+from solvers.problem import CoopQP
+from solvers.team_api import DaqpTeam, NetworkTeam
+
+
+def team_qp(t: float, ms=(6, 7, 6), n: int = 3, seed: int = 0, eta: float = 0.6) -> CoopQP:
+    """A team whose Jacobians and task drift smoothly with t (a path), some bounds active."""
+    rng = np.random.default_rng(seed)
+    jacs = [rng.standard_normal((n, m)) * 0.5 + 0.05 * t * rng.standard_normal((n, m))
+            for m in ms]
+    v = np.array([0.3 * np.cos(t), 0.3 * np.sin(t), 0.1][:n] + [0.0] * max(0, n - 3))
+    return CoopQP(jacs, v, [np.full(m, -eta) for m in ms], [np.full(m, eta) for m in ms])
+
+
+def path(steps: int = 12, **kw) -> list[CoopQP]:
+    return [team_qp(0.02 * s, **kw) for s in range(steps)]
+
+
+def data(qp: CoopQP) -> tuple:
+    return list(qp.jacobians), qp.targets, list(qp.lower), list(qp.upper)
+
+
+@pytest.mark.parametrize("threads", [None, 1])
+def test_network_team_is_the_registered_solver_bit_for_bit(threads):
+    qps = path()
+    net = solvers.make("dualnet", "mid", latency=False)
+    thin = NetworkTeam(qps[0].ms, tol=1e-6, threads=threads)
+    warm = None
+    for qp in qps:
+        warm = net.solve(qp, warm)
+        x = thin.solve(*data(qp))
+        assert np.array_equal(x, warm.x) and np.array_equal(thin.lam, warm.y)
+        assert thin.status == warm.status and thin.iterations == warm.iterations
+    res = thin.result()
+    assert np.array_equal(res.x, warm.x) and np.array_equal(res.mu, warm.z_box)
+    assert res.module_status == warm.extras["module_status"]
+    assert np.array_equal(res.module_iterations, warm.extras["module_iterations"])
+    thin.solve(*data(team_qp(3.0)))  # the kept result does not move with the team
+    assert np.array_equal(res.x, warm.x)
+
+
+def test_reset_and_stacked_input_and_buffers():
+    qps = path(4, ms=(7, 7))
+    cold = solvers.make("dualnet", "mid").solve(qps[3])
+    thin = NetworkTeam((7, 7))
+    for qp in qps[:3]:
+        thin.solve(*data(qp))
+    thin.reset()
+    J = np.stack(qps[3].jacobians)
+    lo, hi = np.stack(qps[3].lower), np.stack(qps[3].upper)
+    assert np.array_equal(thin.solve(J, qps[3].v_d, lo, hi), cold.x)
+    assert thin.iterations == cold.iterations
+    thin.reset()
+    thin.J[...], thin.lower[...], thin.upper[...], thin.v[...] = J, lo, hi, qps[3].targets
+    assert np.array_equal(thin.solve(), cold.x)
+
+
+def test_warm_start_saves_steps_along_the_path():
+    qps = path(10)
+    warm, cold = NetworkTeam(qps[0].ms), NetworkTeam(qps[0].ms)
+    steps_warm = steps_cold = 0
+    for s, qp in enumerate(qps):
+        warm.solve(*data(qp))
+        cold.reset()
+        cold.solve(*data(qp))
+        steps_warm += warm.iterations * (s > 0)
+        steps_cold += cold.iterations * (s > 0)
+    assert steps_warm < 0.5 * steps_cold
+
+
+def test_infeasible_team_then_a_cold_start():
+    qp = team_qp(0.0, eta=1e-3)  # v out of reach: the Farkas certificate
+    thin = NetworkTeam(qp.ms)
+    thin.solve(*data(qp))
+    assert thin.status == "infeasible" and thin.periods == 0
+
+
+def bad(kind: str, qp: CoopQP) -> tuple:
+    J, v, lo, hi = data(qp)
+    if kind == "shape":
+        J[1] = J[1][:, :-1]
+    elif kind == "count":
+        lo = lo[:-1]
+    elif kind == "one array":
+        v = np.zeros((2, 3))
+    elif kind == "nan J":
+        J[2] = J[2].copy()
+        J[2][1, 3] = np.nan
+    elif kind == "inf v":
+        v = np.array([0.0, np.inf, 0.0])
+    elif kind == "nan bound":
+        hi[0] = hi[0].copy()
+        hi[0][0] = np.nan
+    elif kind == "crossed":
+        lo[1] = lo[1].copy()
+        lo[1][2] = np.nextafter(hi[1][2], np.inf)  # one ulp above the upper bound
+    return J, v, lo, hi
+
+
+MESSAGES = {"shape": r"J\[1\] must have shape \(3, 7\)", "count": "has 2 entries but the team "
+            "has k = 3", "one array": r"v must have shape", "nan J": "J_2 has NaN",
+            "inf v": "v for arm 0 has NaN or inf", "nan bound": "bounds of arm 0 have NaN",
+            "crossed": "lower > upper for arm 1"}
+
+
+@pytest.mark.parametrize("team_class", [NetworkTeam, DaqpTeam])
+@pytest.mark.parametrize("kind", list(MESSAGES))
+def test_bad_input_is_one_sentence_and_changes_nothing(team_class, kind):
+    qps = path(3)
+    ref, probe = team_class(qps[0].ms), team_class(qps[0].ms)
+    for qp in qps[:2]:
+        ref.solve(*data(qp))
+        probe.solve(*data(qp))
+    with pytest.raises(ValueError, match=MESSAGES[kind]) as err:
+        probe.solve(*bad(kind, qps[2]))
+    assert str(err.value).count(". ") == 0 and str(err.value).endswith(".")
+    if kind in ("shape", "count", "one array"):  # nothing copied: the buffers are as before
+        assert np.array_equal(probe.J, ref.J) and np.array_equal(probe.lower, ref.lower)
+    assert np.array_equal(probe.solve(*data(qps[2])), ref.solve(*data(qps[2])))
+
+
+def test_equal_bounds_are_accepted():
+    qp = team_qp(0.0)
+    J, v, lo, hi = data(qp)
+    lo[0] = lo[0].copy()
+    lo[0][2] = hi[0][2]  # lower == upper: a fixed joint, not an error
+    for team_class in (NetworkTeam, DaqpTeam):
+        net = team_class(qp.ms)
+        x = net.solve(J, v, lo, hi)
+        assert net.status == "optimal" and x[2] == hi[0][2]
+
+
+def test_daqp_team_matches_the_exact_answer_and_resumes_its_working_set():
+    from solvers.exact import exact_solve
+
+    qps = path(6, eta=0.45)  # bounds active: more DAQP iterations cold than warm
+    thin = DaqpTeam(qps[0].ms, tol=1e-9)
+    its = []
+    for qp in qps:
+        x = thin.solve(*data(qp))
+        ref = exact_solve(qp)
+        assert thin.status == "optimal"
+        assert np.max(np.abs(x - ref.x)) < 1e-7
+        assert np.max(np.abs(thin.lam - ref.y)) < 1e-6
+        its.append(thin.iterations)
+    assert max(its[1:]) < its[0]  # warm: the last working set, fewer iterations than cold
+    fresh = DaqpTeam(qps[0].ms, tol=1e-9)
+    fresh.solve(*data(qps[-1]))
+    thin.reset()
+    thin.solve(*data(qps[-1]))
+    assert thin.iterations == fresh.iterations > its[-1]  # reset: a cold start
+
+
+def test_bad_team_shape_is_an_error():
+    with pytest.raises(ValueError, match="m_i >= n"):
+        NetworkTeam((2, 6), n=3)
