@@ -149,6 +149,30 @@ def test_an_inaccurate_tick_is_not_met():
     assert summarize(cell, t)["meet_rate"] < 1.0
 
 
+def test_the_pre_run_cuts_a_cell_that_cannot_meet_the_deadline():
+    cell = Cell(TRANSPORT, "daqp", 1e-4, budget_frac=1e-3)  # a 0.1 us budget: no solver fits
+    t = run_ticks(cell, 50, warmup=2, stop_early=False, fewer=(10, 20))
+    assert not t.can_meet and t.n == 20
+    roomy = Cell(TRANSPORT, "daqp", 1.0)  # a 0.5 s budget: every call fits
+    t = run_ticks(roomy, 30, warmup=2, stop_early=False, fewer=(10, 20))
+    assert t.can_meet and t.n == 30
+
+
+def test_the_trusted_qp_is_the_checked_one():
+    from solvers.problem import CoopQP
+
+    for spec in (TRANSPORT, TeamSpec("baxter_box")):
+        plant = Plant(spec.build())
+        qp, _, _ = plant.tick(0.3)
+        ref = CoopQP(qp.jacobians, qp.v_d, qp.lower, qp.upper)
+        x = np.linspace(-0.1, 0.1, qp.size)
+        slow = max(float(np.max(np.abs(J @ x[s] - v)))
+                   for J, s, v in zip(ref.jacobians, ref.slices, ref.targets, strict=True))
+        assert plant.residual(qp, x) == pytest.approx(slow, abs=1e-15)
+        assert np.array_equal(ref.lb, qp.lb) and np.array_equal(ref.team.J, qp.team.J)
+        assert not qp.jacobians[0].flags.writeable
+
+
 def test_the_plant_holds_speeds_for_one_period():
     plant = Plant(TRANSPORT.build())
     qp, pos, rot = plant.tick(0.0)

@@ -102,10 +102,11 @@ def plan(teams: Sequence[TeamSpec], solvers: Sequence[str], periods: Sequence[fl
          budget_frac: float = BUDGET_FRAC, fixed: bool = True) -> list[Cell]:
     """Every solver on every team at every period; with `fixed`, at the first period also the
     network at each of FIXED_ITERS steps and each CAPPED solver under the budget."""
-    cells = [Cell(t, s, p, budget_frac) for t in teams for p in periods for s in solvers]
-    if fixed and periods:
-        p = periods[0]
-        for t in teams:
+    cells = []
+    for t in teams:  # team by team, so an interrupted run has whole teams
+        cells += [Cell(t, s, p, budget_frac) for p in periods for s in solvers]
+        if fixed and periods:
+            p = periods[0]
             cells += [Cell(t, "dualnet", p, budget_frac, "fixed", n) for n in FIXED_ITERS]
             cells += [Cell(t, s, p, budget_frac, "capped") for s in CAPPED if s in solvers]
     return cells

@@ -50,19 +50,16 @@ class Ticks:
     k: int = 0
     n_task: int = 0
     api: str = ""
-
-
-def _residual(qp, x: np.ndarray) -> float:
-    """|J_i x_i - v_i|_inf over the arms."""
-    return max(float(np.max(np.abs(J @ x[s] - v))) for J, s, v in
-               zip(qp.jacobians, qp.slices, qp.targets, strict=True))
+    can_meet: bool = True
 
 
 def run_ticks(cell: Cell, ticks: int, warmup: int = WARMUP, stop_early: bool = True,
-              thin: bool = True) -> Ticks:
+              thin: bool = True, fewer: tuple[int, int] | None = None) -> Ticks:
     """Run `warmup + ticks` ticks of `cell` (fewer once `stats.should_stop` says so, checked
     every STOP_AFTER kept ticks when `stop_early`); `thin`: the team API where there is one
-    (`bench.realtime.controllers`)."""
+    (`bench.realtime.controllers`). `fewer` = (pre, other): after `pre` kept ticks, a cell
+    whose median call is over the budget (it cannot meet the deadline) keeps `other` ticks
+    in all (`Ticks.can_meet` says which)."""
     if not (isinstance(ticks, int) and ticks >= 1):
         raise ValueError(f"ticks must be a positive integer, got {ticks!r}.")
     plant = Plant(cell.team.build())
@@ -76,10 +73,12 @@ def run_ticks(cell: Cell, ticks: int, warmup: int = WARMUP, stop_early: bool = T
     held = np.zeros(qp.size)
     arr = {name: np.zeros(ticks) for name in ("call", "rt", "pos", "rot", "viol")}
     its, ok = np.zeros(ticks, dtype=np.int64), np.zeros(ticks, dtype=bool)
-    kept, misses, stopped = 0, 0, False
+    kept, misses, stopped, can, limit = 0, 0, False, True, warmup + ticks
     clock = time.perf_counter
     start = clock()
     for i in range(warmup + ticks):
+        if i >= limit:
+            break
         j = i % lap
         if j == 0 and i > 0:
             plant.reset()
@@ -95,9 +94,12 @@ def run_ticks(cell: Cell, ticks: int, warmup: int = WARMUP, stop_early: bool = T
             continue
         arr["call"][kept], arr["rt"][kept], its[kept] = call, runtime, iterations
         arr["pos"][kept], arr["rot"][kept], arr["viol"][kept] = pos, rot, viol
-        ok[kept] = good and viol <= tol and _residual(qp, held) <= tol
+        ok[kept] = good and viol <= tol and plant.residual(qp, held) <= tol
         misses += call > budget
         kept += 1
+        if fewer and kept == fewer[0]:
+            can = bool(np.median(arr["call"][:kept]) <= budget)
+            limit = limit if can else warmup + max(fewer)
         if stop_early and kept % stats.STOP_AFTER == 0 and stats.should_stop(misses, kept):
             stopped = True
             break
@@ -105,7 +107,7 @@ def run_ticks(cell: Cell, ticks: int, warmup: int = WARMUP, stop_early: bool = T
     cut = {k: v[:kept] for k, v in arr.items()}
     return Ticks(cut["call"], cut["rt"], its[:kept], ok[:kept], cut["pos"], cut["rot"],
                  cut["viol"], kept, stopped, (warmup + kept) / lap, wall, plant.sc.k, plant.n,
-                 ctl.api)
+                 ctl.api, can)
 
 
 def _nanmax(x: np.ndarray) -> float:
@@ -123,6 +125,7 @@ def summarize(cell: Cell, t: Ticks) -> dict:
            "mode": cell.mode, "iterations": str(cell.iterations), "label": cell.label,
            "family": cell.team.family, "k": t.k, "n_task": t.n_task,
            "budget_s": cell.budget_s, "preset": cell.preset, "n": t.n, "api": t.api,
+           "can_meet": t.can_meet,
            "stopped_early": t.stopped_early, "laps": round(t.laps, 3), "warmup": WARMUP}
     row.update({f"call_{k}": v for k, v in stats.quantiles(t.call_s).items()})
     rt = t.runtime_s[np.isfinite(t.runtime_s)]

@@ -1,7 +1,8 @@
 """A real-time run: cells measured one by one into a resumable CSV, conditions in meta.json.
 
-Each cell first runs a short pre-run (PRERUN ticks): a solver whose median whole call fits the
-budget can meet the deadline and gets `ticks` kept ticks, any other `ticks_other`; both stop
+Each cell's first PRERUN kept ticks are its pre-run: a solver whose median whole call there
+fits the budget can meet the deadline and gets `ticks` kept ticks, any other `ticks_other`
+(the pre-run's ticks among them); both stop
 early once the miss rate's Wilson lower bound passes 1% (`stats.should_stop`). A finished
 cell is one CSV row, written whole and fsynced; `resume` skips the rows already there, so an
 interrupted run loses at most the cell it was in. Threaded solvers run in a spawned process
@@ -57,11 +58,9 @@ def _audit(cell: Cell) -> dict[str, float]:
 
 def measure(cell: Cell, ticks: int, ticks_other: int, stop_early: bool = True) -> dict:
     """One cell's CSV row: pre-run, kept ticks, tail statistics, allocation audit."""
-    pre = run_ticks(cell, PRERUN, warmup=WARMUP, stop_early=False)
-    can = bool(sorted(pre.call_s)[len(pre.call_s) // 2] <= cell.budget_s)
-    t = run_ticks(cell, ticks if can else ticks_other, stop_early=stop_early)
+    t = run_ticks(cell, max(ticks, ticks_other), stop_early=stop_early,
+                  fewer=(min(PRERUN, ticks, ticks_other), ticks_other))
     row = summarize(cell, t)
-    row["can_meet"] = can
     row.update(_audit(cell))
     return {c: row.get(c, "") for c in COLUMNS}
 

@@ -94,6 +94,25 @@ def parse_team(text: str) -> TeamSpec:
     return TeamSpec(name, int(k) if sep else None)
 
 
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def trusted_qp(jacs, v, lower, upper) -> CoopQP:
+    """A CoopQP of data the plant made itself (finite, consistent shapes by construction),
+    without the constructor's checks, which cost more than most solves at large k; every
+    array is read-only as the constructor makes it."""
+    qp = object.__new__(CoopQP)
+    for name, value in (("jacobians", tuple(_readonly(J) for J in jacs)),
+                        ("v_d", _readonly(v)),
+                        ("lower", tuple(_readonly(b) for b in lower)),
+                        ("upper", tuple(_readonly(b) for b in upper))):
+        object.__setattr__(qp, name, value)
+    return qp
+
+
 class Plant:
     """The arms of a scenario under zero-order hold, and QP (5) at their state each tick."""
 
@@ -105,6 +124,8 @@ class Plant:
         self.q0 = [np.array(q, dtype=float) for q in scenario.q0]
         self.fixed_bounds = None if scenario.joint_limits else scenario.bounds(self.q0)
         self.offset = np.mean(np.asarray(scenario.grasp_offsets, float), axis=0)
+        self.uniform = len(set(scenario.ms)) == 1
+        self.J: np.ndarray | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -138,7 +159,18 @@ class Plant:
             v = np.asarray(self.sc.trajectory.velocity(t), float) + self.gain * e
             pos, rot = float(np.linalg.norm(e)), float("nan")
         lower, upper = self.fixed_bounds or self.sc.bounds(self.q)
-        return CoopQP(tuple(jacs), v, lower, upper), pos, rot
+        self.J = np.stack(jacs) if self.uniform else None
+        self.v = np.broadcast_to(v, (len(jacs), self.n))
+        return trusted_qp(jacs, v, lower, upper), pos, rot
+
+    def residual(self, qp: CoopQP, x: np.ndarray) -> float:
+        """|J_i x_i - v_i|_inf over the arms, at the QP of the last tick."""
+        if self.J is not None:
+            k, _, m = self.J.shape
+            return float(np.max(np.abs(np.einsum("knm,km->kn", self.J, x.reshape(k, m))
+                                       - self.v)))
+        return max(float(np.max(np.abs(J @ x[s] - v))) for J, s, v in
+                   zip(qp.jacobians, qp.slices, qp.targets, strict=True))
 
     def apply(self, qp: CoopQP, x: np.ndarray, period_s: float) -> float:
         """Hold the joint speeds x for one period (theta integrates exactly); returns their
