@@ -1,22 +1,16 @@
 """Compiled (numba) modules of the network family beside eq. (14): one arm's loop each.
 
-Every method runs one module on that arm's own J_i, bounds and v_i only (the QP separates,
-Remark 2); `solvers._family_team` runs the team in one compiled call on the workspace of
-`solvers._team_kernels`, the family's parameters (`P`, `NPAR` slots) after its end. Each
-method(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts) works in
-place and returns (iterations, code, network time in units of eps):
-
-- `accel`: Nesterov momentum on the dual of eq. (12) with gradient restart and the gain
-  K = (J J^T)^-1 (or its Jacobi form), step 1;
-- `newton`: semismooth Newton on the same dual with an Armijo line search;
-- `lvi`: Zhang's LVI-based primal-dual network on y = [x; u] (u = -lambda), full or simplified;
-- `sdnn`: the simplified dual network of Liu and Wang (2006) on the box multipliers u = -mu.
-
-Each stops on the preset's test for its module (`_kkt`: |J x - v|_inf, the box, the dual
-residual |x + J^T lambda + mu|_inf <= tol and |gap_i| <= tol / k, which for a dual output
-x = g(-J^T lambda) is the rule of `solvers.dualnet`), on a Farkas certificate (tried every
-CERT_EVERY steps on the module's lambda and on a residual or step direction) or on its cap;
-under a time limit each loop looks at the clock every CHUNK steps.
+Every method runs one module on its arm's own J_i, bounds and v_i (Remark 2); the team call is
+`solvers._family_team`, its parameters `P` (`NPAR` slots) after the team workspace. Each
+method(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts) works in place
+and returns (iterations, code, network time in units of eps): `accel` (Nesterov momentum on
+the dual of eq. 12, gradient restart, gain (J J^T)^-1 or its Jacobi form, step 1), `newton`
+(semismooth Newton on that dual, Armijo line search), `lvi` (Zhang's LVI-based primal-dual
+network on y = [x; u], u = -lambda, full or simplified), `sdnn` (Liu and Wang's simplified
+dual network on u = -mu). Each stops on the preset's test of its module (`_kkt`; for a dual
+output x = g(-J^T lambda) it is the rule of `solvers.dualnet`), on a Farkas certificate
+(tried on lambda and on a residual or step direction), on its cap, or, under a time limit,
+at the first look at the clock (every CHUNK steps) past the deadline.
 """
 
 from __future__ import annotations
@@ -96,21 +90,18 @@ def gain(J, jacobi):
     D^-1 / rho with D = diag(J J^T) and rho >= lambda_max(D^-1/2 J J^T D^-1/2) by Gershgorin
     (no inversion of a matrix); either way K^-1 >= J_F J_F^T, so step 1 is stable."""
     n = J.shape[0]
-    G, tr = gram(J, 0.0)
-    shift = 1e-12 * tr + 1e-300
+    G = regular_gram(J)
     K = np.zeros((n, n))
     if jacobi:
         rho = 0.0
         for a in range(n):
             row = 0.0
             for b in range(n):
-                row += abs(G[a, b]) / math.sqrt((G[a, a] + shift) * (G[b, b] + shift))
+                row += abs(G[a, b]) / math.sqrt(G[a, a] * G[b, b])
             rho = max(rho, row)
         for a in range(n):
-            K[a, a] = 1.0 / (rho * (G[a, a] + shift))
+            K[a, a] = 1.0 / (rho * G[a, a])
         return K
-    for a in range(n):
-        G[a, a] += shift
     e, col = np.zeros(n), np.empty(n)
     for a in range(n):
         e[:] = 0.0
@@ -118,6 +109,15 @@ def gain(J, jacobi):
         chol_solve(G, e, col)
         K[:, a] = col
     return K
+
+
+@njit(cache=True)
+def regular_gram(J):
+    """J J^T + (1e-12 tr(J J^T) + 1e-300) I: positive definite, also for a singular J."""
+    G, tr = gram(J, 0.0)
+    for a in range(J.shape[0]):
+        G[a, a] += 1e-12 * tr + 1e-300
+    return G
 
 
 @njit(cache=True)
@@ -278,10 +278,12 @@ def _kkt(J, v, lo, hi, x, lam, mu, tol, gap_tol):
 
 
 @njit(cache=True)
-def _dual_output_residual(J, v, lo, hi, lam, x_out, r):
-    """r = J g(-J^T lam) - v (a Farkas candidate: the dual network's own residual)."""
-    field(J, v, lo, hi, lam, x_out, r)
-    return r
+def _dual_farkas(J, v, lo, hi, lam, scratch, r, it):
+    """Every CERT_EVERY steps: a Farkas certificate on lam or on J g(-J^T lam) - v."""
+    if it % CERT_EVERY != CERT_EVERY - 1:
+        return False
+    field(J, v, lo, hi, lam, scratch, r)
+    return _farkas(J, v, lo, hi, lam, r, 0, 1)
 
 @njit(cache=True)
 def lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts):
@@ -305,17 +307,17 @@ def lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
             px = min(max(s, lo[j]), hi[j])
             ex[j] = px - x[j]
             mu[j] = s - px
+            scratch[j] = min(max(x[j], lo[j]), hi[j])  # the output: the state in the box
         for a in range(n):
             s = v[a]
             for j in range(m):
                 s -= J[a, j] * x[j]
             eu[a] = s
             lam[a] = -u[a]
-        if _kkt(J, v, lo, hi, x, lam, mu, tol, gap_tol):
+        if _kkt(J, v, lo, hi, scratch, lam, mu, tol, gap_tol):
             code = OPTIMAL
             break
-        if it % CERT_EVERY == CERT_EVERY - 1 and _farkas(
-                J, v, lo, hi, lam, _dual_output_residual(J, v, lo, hi, lam, scratch, r), 0, 1):
+        if _dual_farkas(J, v, lo, hi, lam, scratch, r, it):
             code = INFEASIBLE
             break
         if it >= max_iter:
@@ -346,6 +348,8 @@ def lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
             u[a] += h * du[a]
         teps += h
         it += 1
+    for j in range(m):
+        x[j] = min(max(x[j], lo[j]), hi[j])
     return it, code, teps
 
 
@@ -354,10 +358,7 @@ def sdnn(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts
     """eps du/dt = -x + g(x - u), x = (I - J^T K J) u + J^T K v, K = (J J^T)^-1, u = -mu;
     lambda = K J (u - x). Euler with alpha = h / eps = `step`."""
     n, m = J.shape
-    G, tr = gram(J, 0.0)
-    shift = 1e-12 * tr + 1e-300
-    for a in range(n):
-        G[a, a] += shift
+    G = regular_gram(J)
     u = -mu
     w, c, kv, scratch, r = np.empty(n), np.empty(n), np.empty(n), np.empty(m), np.empty(n)
     chol_solve(G, v, kv)
@@ -385,8 +386,7 @@ def sdnn(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts
         if _kkt(J, v, lo, hi, x, lam, mu, tol, gap_tol):
             code = OPTIMAL
             break
-        if it % CERT_EVERY == CERT_EVERY - 1 and _farkas(
-                J, v, lo, hi, lam, _dual_output_residual(J, v, lo, hi, lam, scratch, r), 0, 1):
+        if _dual_farkas(J, v, lo, hi, lam, scratch, r, it):
             code = INFEASIBLE
             break
         if it >= max_iter:

@@ -9,8 +9,9 @@ Omega = [eta_minus, eta_plus] x R^n with
     dy/dt = gamma (I + H^T) (P_Omega(y - (H y + p)) - y)            (LVI-PDNN)
     dy/dt = gamma (P_Omega(y - (H y + p)) - y)                      (simplified LVI-PDNN)
 
-(P_Omega clips x to the box, leaves u as it is). Its output is the state x; lambda = -u and
-mu = J_i^T u - g(J_i^T u) are the multipliers it implies (eq. 9). Integrated by forward Euler:
+(P_Omega clips x to the box, leaves u as it is). Its output is the state x clipped to the box
+(exact there while the state converges to it); lambda = -u and mu = J_i^T u - g(J_i^T u) are
+the multipliers it implies (eq. 9). Integrated by forward Euler:
 with step h gamma given (option step), or, for the full form, He's projection-contraction step
 relax |e|^2 / |(I + H^T) e|^2 (the largest for which the distance to every solution shrinks,
 times relax in (0, 2)); the simplified form's default is 0.95 / max(|J_i|_2^2, 1), inside
