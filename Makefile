@@ -7,10 +7,15 @@ BIN := $(VENV)/bin
 .PHONY: bench test check lint docs docs-write clean
 
 $(STAMP): pyproject.toml
+	@echo "==> [1/3] creating $(VENV) (a virtual environment for dualnet-bench)"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	@echo "==> [2/3] upgrading pip"
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[backends,dev]'
+	@echo "==> [3/3] installing dualnet-bench and its solver backends (a few minutes the first time)"
+	$(BIN)/python -m pip install --progress-bar off -e '.[backends,dev]'
 	touch $(STAMP)
+	@echo "==> installed. Run the command as $(BIN)/dualnet-bench --help,"
+	@echo "    or put it on PATH for this shell first: source $(BIN)/activate"
 
 bench: $(STAMP)
 	$(BIN)/dualnet-bench run --out results --force
@@ -19,6 +24,7 @@ bench: $(STAMP)
 	gzip -kf results/results.csv  # the committed copy (the CSV itself is ignored: 11 MB)
 
 test: $(STAMP)
+	@echo "==> running the tests (pytest; a few minutes on 2 cores)"
 	$(BIN)/python -m pytest -q
 
 docs: $(STAMP)  # every quoted command runs; every generated copy matches its committed file

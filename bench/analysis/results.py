@@ -8,7 +8,17 @@ from pathlib import Path
 
 import pandas as pd
 
-from bench.run.rows import BOOLEANS, COLUMNS, CSV_NAME, FLOATS, INTEGERS, KEY, META_NAME, SCHEMA
+from bench.run.rows import (
+    BOOLEANS,
+    COLUMNS,
+    CSV_NAME,
+    FLOATS,
+    INTEGERS,
+    KEY,
+    LATER,
+    META_NAME,
+    SCHEMA,
+)
 from solvers.base import PRESETS
 
 #: The three KKT residuals of eq. (6), in qpsolvers' definitions.
@@ -39,6 +49,11 @@ def _bools(col: pd.Series) -> pd.Series:
     return col.astype(str).str.lower().isin(("true", "1"))
 
 
+#: Rows read at a time: the file streams through in chunks, each checked and converted to
+#: its columns' types before the next is read (a 10^6-row CSV stays within 2 GB).
+CHUNK_ROWS = 100_000
+
+
 def load_results(csv_path: str | Path) -> pd.DataFrame:
     """Read a results CSV, refusing one that lacks any of COLUMNS (named in the error).
 
@@ -49,26 +64,13 @@ def load_results(csv_path: str | Path) -> pd.DataFrame:
     path = Path(csv_path)
     if not path.is_file():
         raise ValueError(f"no results file at {path}; run `dualnet-bench run` first.")
-    try:
-        df = pd.read_csv(path, dtype=SCHEMA.read_dtypes)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path} is not a readable CSV ({exc}).") from None
-    missing = [c for c in COLUMNS if c not in df.columns]
-    if missing:
-        raise ValueError(f"{path} is not a dualnet-bench results file: it lacks the column(s) "
-                         f"{', '.join(missing)}.")
-    _check_cells(path, df)
+    df = _read_chunked(path)
     warnings = []
     dup = df.duplicated(list(KEY), keep="last")
     if dup.any():
         warnings.append(f"{int(dup.sum())} duplicate row(s) of the same (problem, solver, "
                         "preset, mode): each key counts once (its last row).")
         df = df[~dup].reset_index(drop=True)
-    for col in BOOLEANS:
-        df[col] = _bools(df[col])
-    for col in ("host", "cpu"):
-        df[col] = df[col].fillna("?")
-    df["runtime"] = pd.to_numeric(df["runtime"], errors="coerce")
     nan = df["runtime"].isna()
     if nan.any():
         who = ", ".join(f"{s} {n}" for s, n in df[nan].groupby("solver").size().items())
@@ -84,8 +86,78 @@ def load_results(csv_path: str | Path) -> pd.DataFrame:
     return df
 
 
+def _read_chunked(path: Path) -> pd.DataFrame:
+    """The whole CSV, read CHUNK_ROWS rows at a time, each chunk checked (`_check_cells`) and
+    typed (`_typed`) as it comes; a truncated or damaged gzip copy is one ValueError."""
+    import zlib
+
+    chunks, first = [], 0
+    try:
+        with pd.read_csv(path, dtype=SCHEMA.read_dtypes, chunksize=CHUNK_ROWS) as reader:
+            for chunk in reader:
+                chunk.index += first
+                chunks.append(_typed(path, chunk))
+                first += len(chunk)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path} is not a readable CSV ({exc}).") from None
+    except (EOFError, zlib.error, OSError) as exc:  # gzip: cut short, or not gzip at all
+        if isinstance(exc, OSError) and not path.name.endswith(".gz"):
+            raise
+        raise ValueError(f"{path} is a damaged or truncated gzip file ({exc}); rerun the run "
+                         "or restore the file.") from None
+    if not chunks:
+        raise ValueError(f"{path} is not a readable CSV (no rows).")
+    return pd.concat(chunks, ignore_index=True) if len(chunks) > 1 else chunks[0]
+
+
+def _typed(path: Path, df: pd.DataFrame) -> pd.DataFrame:
+    """One chunk with every column present, checked, and as its type: numbers, booleans,
+    text (host and cpu "?" where empty)."""
+    for col in LATER:
+        if col not in df.columns:
+            df[col] = math.nan
+    missing = [c for c in COLUMNS if c not in df.columns]
+    if missing:
+        raise ValueError(f"{path} is not a dualnet-bench results file: it lacks the column(s) "
+                         f"{', '.join(missing)}.")
+    _check_cells(path, df)
+    for col in BOOLEANS:
+        df[col] = _bools(df[col])
+    for col in FLOATS:
+        df[col] = pd.to_numeric(df[col], errors="coerce")
+    for col in ("host", "cpu"):
+        df[col] = df[col].fillna("?")
+    for col in SCHEMA.text:
+        marked = df[col].str.contains(MARKUP, regex=True, na=False)
+        if marked.any():
+            df.loc[marked, col] = df.loc[marked, col].map(_inert)
+    return df
+
+
+#: Characters that make text markup in Markdown and HTML: a cell or meta string holding any is
+#: read back with them escaped, so the report (its headings and header lines too) shows it as
+#: text and never as a tag.
+MARKUP = r"[<>&]"
+
+
+def _inert(value: object) -> object:
+    import html
+
+    return html.escape(value, quote=False) if isinstance(value, str) else value
+
+
+def _inert_all(value: object) -> object:
+    """`value` with every string in it (keys and values, at any depth) made `_inert`."""
+    if isinstance(value, dict):
+        return {_inert(k): _inert_all(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_inert_all(v) for v in value]
+    return _inert(value)
+
+
 def _check_cells(path: Path, df: pd.DataFrame) -> None:
-    """Refuse empty key cells and text in numeric columns, naming the file, column, value."""
+    """Refuse empty key cells and text in numeric columns, naming the file, column, value
+    (`df`'s index counts the file's rows from 0)."""
     for col in (*KEY, "scenario", "status"):
         empty = df[col].isna() | (df[col].astype(str).str.strip() == "")
         if empty.any():
@@ -112,19 +184,60 @@ def recompute_success(df: pd.DataFrame) -> pd.Series:
     return rule.where(tol.notna(), df["success"]).astype(bool)
 
 
+#: Largest meta JSON read, bytes (a run writes a few kB; anything this size is not one).
+MAX_META_BYTES = 16 * 2**20
+#: Fields of a run's meta that are objects, and those that are text (as bench.run.store
+#: writes them): a meta JSON with another type there is refused, not half read.
+META_OBJECTS = ("machine", "config", "solvers", "timing", "harness_overhead", "conditions")
+META_TEXT = ("run_id", "status", "started", "date")
+
+
 def load_meta(csv_path: Path) -> dict:
-    """The meta JSON beside the CSV (<stem>.json or meta.json); {} when there is none."""
+    """The meta JSON beside the CSV (<stem>.json or meta.json); {} when there is none. It is
+    read up to MAX_META_BYTES, and its known fields must have the types the runner writes."""
     for candidate in (csv_path.with_suffix(".json"), csv_path.parent / META_NAME):
         if candidate.is_file():
+            with open(candidate, "rb") as f:
+                data = f.read(MAX_META_BYTES + 1)
+            if len(data) > MAX_META_BYTES:
+                raise ValueError(f"{candidate} is over {MAX_META_BYTES // 2**20} MB: not a "
+                                 "run's meta JSON.")
             try:
-                meta = json.loads(candidate.read_text())
-            except json.JSONDecodeError as exc:
+                meta = json.loads(data)
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
                 raise ValueError(f"{candidate} is not valid JSON ({exc}).") from None
-            if not isinstance(meta, dict):
-                raise ValueError(f"{candidate} is not a run's meta JSON (an object), but a "
-                                 f"{type(meta).__name__}.")
-            return meta
+            except RecursionError:
+                raise ValueError(f"{candidate} is nested too deeply to be a run's meta "
+                                 "JSON.") from None
+            _check_meta(candidate, meta)
+            return _inert_all(meta)
     return {}
+
+
+def _check_meta(path: Path, meta: object) -> None:
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path} is not a run's meta JSON (an object), but a "
+                         f"{type(meta).__name__}.")
+    for fields, kind, word in ((META_OBJECTS, dict, "an object"), (META_TEXT, str, "text")):
+        for key in fields:
+            if meta.get(key) is not None and not isinstance(meta[key], kind):
+                raise ValueError(f"{path}: {key} must be {word}, got a "
+                                 f"{type(meta[key]).__name__}.")
+    libraries = (meta.get("machine") or {}).get("libraries")
+    if libraries is not None and not isinstance(libraries, dict):
+        raise ValueError(f"{path}: machine.libraries must be an object, got a "
+                         f"{type(libraries).__name__}.")
+
+
+def incomplete_warnings(meta: dict) -> list[str]:
+    """A warning for a run that did not finish (meta status other than "finished": stopped,
+    crashed or still running), so a report of its rows says they are a part."""
+    status = meta.get("status")
+    if not meta or status == "finished":
+        return []
+    return [f"the run that wrote these results did not finish (meta status {status!r}): the "
+            "tables cover only the rows it wrote; rerun its command with --resume to "
+            "complete it."]
 
 
 def time_limit_of(meta: dict) -> float | None:

@@ -18,8 +18,8 @@ import sys
 from collections.abc import Callable, Sequence
 
 from bench.cli.args import UserError, joints, positive_float, positive_int, scenario_names
-from bench.cli.robots import add_robots, add_urdf_flags, urdf_entry
 from bench.cli.realtime import add_commands as add_realtime_commands
+from bench.cli.robots import add_robots, add_urdf_flags, urdf_entry
 from bench.cli.run import (  # noqa: F401 (_run_config re-exported for callers of bench.cli.main)
     _run_config,
     add_check,
@@ -64,8 +64,8 @@ def add_problems(sub: argparse._SubParsersAction) -> None:
 def _problem_sets(args: argparse.Namespace) -> list:
     from bench.problems import generator
     from bench.run import config as plan
-    from bench.scenarios import registry as scenarios
     from bench.run import recipes as sets
+    from bench.scenarios import registry as scenarios
 
     if args.paper_bounds and not args.grid:
         raise UserError("--paper-bounds applies to --grid; for one set give --eta 1 instead.")

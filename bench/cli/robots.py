@@ -18,9 +18,9 @@ def _span(lo: float, hi: float) -> str:
 
 
 def cmd_robots(args: argparse.Namespace) -> int:
+    from bench.analysis.tables import markdown_rows
     from bench.world.models import BIMANUAL, spec
     from bench.world.robots import catalog
-    from bench.analysis.tables import markdown_rows
 
     rows = catalog()
     if args.name is not None:
@@ -56,8 +56,8 @@ def urdf_entry(args: argparse.Namespace, k: int = 2):
     if getattr(args, "scenario", None) not in (None, [], "urdf", ["urdf"]):
         raise ValueError("--urdf replaces --scenario: give one of the two.")
     from bench.scenarios import registry as scenarios
-    from bench.scenarios.robots import register_urdf
     from bench.scenarios.registry import make_scenario
+    from bench.scenarios.robots import register_urdf
 
     entry = register_urdf(path, frame, k)
     try:

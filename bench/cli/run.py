@@ -29,9 +29,12 @@ def add_run(sub: argparse._SubParsersAction) -> None:
                        "flags: the default grid (both paper tasks, k sweep at m = 6, m sweep "
                        "at k = 2, every solver, presets low/mid/high, cold and warm).")
     p.add_argument("--quick", action="store_true", help="a small subset for CI (~30 s)")
-    p.add_argument("--grid", choices=["scale"], help="a named grid: scale = random teams of "
-                   "7-joint arms at k = 1..1024, warm, mid, the solvers that fit each k "
-                   "(bench.run.scale; about 10 min on 2 cores); other flags refine it")
+    p.add_argument("--grid", choices=["scale", "conditioning"], help="a named grid: scale = "
+                   "random teams of 7-joint arms at k = 1..1024, warm, mid, the solvers that "
+                   "fit each k (bench.run.scale; about 10 min on 2 cores); conditioning = each "
+                   "shipped robot at configurations of sigma_min(J) and sigma_min(J_F) from "
+                   "1e-4 up, every solver, cold, mid (bench.problems.conditioning; a few "
+                   "minutes); other flags refine it")
     p.add_argument("--config", help="TOML file whose keys are GridConfig fields")
     p.add_argument("--scenario", type=str_list,
                    help=f"comma-separated: {','.join(scenario_names())}")
@@ -75,8 +78,28 @@ def _add_cluster(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument("--workers", type=non_negative_int, help="single-threaded Dask worker "
                    f"processes on this machine (an embedded LocalCluster); default {default}; "
                    "0: this process")
+    _add_scheduler(p)
+
+
+def _add_scheduler(p: argparse.ArgumentParser) -> None:
+    from bench.run.executor import CONNECT_TIMEOUT_S, WORKERS_PER_CORE
+
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on the existing Dask cluster "
-                   "whose scheduler is at ADDRESS (e.g. tcp://10.0.0.5:8786)")
+                   "whose scheduler is at ADDRESS (e.g. tcp://10.0.0.5:8786); --workers on this "
+                   f"machine: at most {WORKERS_PER_CORE} per core")
+    p.add_argument("--connect-timeout-s", type=positive_float, default=CONNECT_TIMEOUT_S,
+                   help="seconds the scheduler has to answer, and then to show a worker "
+                   f"(default {CONNECT_TIMEOUT_S:g})")
+
+
+def _check_cluster(args: argparse.Namespace, workers: int | None) -> None:
+    """Before any file: a bound on the workers, and a scheduler that answers with workers."""
+    from bench.run.executor import check_workers, scheduler_identity
+
+    if workers:
+        check_workers(workers)
+    if args.scheduler is not None:
+        scheduler_identity(args.scheduler, args.connect_timeout_s)
 
 
 def _executor(args: argparse.Namespace):
@@ -87,7 +110,11 @@ def _executor(args: argparse.Namespace):
     if args.scheduler is not None and args.workers:
         raise UserError("--workers starts a cluster on this machine; an existing cluster "
                         "(--scheduler) brings its own workers: give one of the two.")
-    return make_executor(args.isolate, args.workers, args.scheduler)
+    if args.workers:
+        from bench.run.executor import check_workers
+
+        check_workers(args.workers)
+    return make_executor(args.isolate, args.workers, args.scheduler, args.connect_timeout_s)
 
 
 def _run_config(args: argparse.Namespace):
@@ -120,29 +147,37 @@ def _run_config(args: argparse.Namespace):
     return replace(cfg, **given)
 
 
+#: The run's bar: the time left is an estimate from the mean measured time per finished job
+#: (tqdm's smoothing=0: every job so far counts alike, so it does not jump with the last one).
+ETA_FORMAT = ("{l_bar}{bar}| {n_fmt}/{total_fmt} jobs [{elapsed} elapsed, "
+              "estimated {remaining} left]")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from tqdm import tqdm
 
-    from bench.run import runner
-
-    from bench.run import store
+    from bench.run import runner, store
+    from bench.run.recipes import check_size
     from bench.run.scale import check_dense
 
     cfg = _run_config(args)
     names = cfg.solver_names()
     sets = cfg.sets()
+    for spec in sets:  # every size and team checked before the plan is printed
+        check_size(spec, cfg)
     check_dense(cfg)
     executor = _executor(args)
     print(f"plan: {len(sets)} problem sets x {len(names)} solvers x {len(cfg.presets)} presets "
           f"x {len(cfg.modes)} modes, {cfg.count} problems each, >= {cfg.repeats} repeats: "
-          f"~{cfg.planned_solves()} solver calls (the bar's ETA is the estimate)", flush=True)
+          f"~{cfg.planned_solves()} solver calls", flush=True)
     # made once the run holds its folder and lock, so an error before that prints alone
     bars: list[tqdm] = []
 
     def start(total: int) -> None:
-        bars.append(tqdm(total=total, unit="job", file=sys.stderr, dynamic_ncols=True))
+        bars.append(tqdm(total=total, unit="job", file=sys.stderr, dynamic_ncols=True,
+                         smoothing=0, bar_format=ETA_FORMAT))
 
     def close_bar() -> None:
         for bar in bars:
@@ -248,11 +283,28 @@ def _cmd_precision(args: argparse.Namespace) -> int:
         raise UserError("--solvers names no solver; give one or more, e.g. --solvers osqp,dualnet.")
     kw = {key: v for key, v in (("names", args.solvers), ("teams", args.k),
                                 ("count", args.count)) if v is not None}
+    if args.count is not None and args.count > precision.MAX_COUNT:
+        raise UserError(f"--count {args.count}: at most {precision.MAX_COUNT} problems per team.")
+    big = [k for k in args.k or () if k > precision.MAX_TEAM]
+    if big:
+        raise UserError(f"--k {big[0]}: at most {precision.MAX_TEAM} arms per team.")
     t0 = time.perf_counter()
     path = precision.run(args.out, progress=lambda s: print(s, file=sys.stderr, flush=True), **kw)
-    print(f"wrote {path} in {time.perf_counter() - t0:.0f} s; `dualnet-bench report "
-          f"{args.out}` draws it")
+    print(f"wrote {path} in {time.perf_counter() - t0:.0f} s; {_precision_hint(args.out)}")
     return 0
+
+
+def _precision_hint(out: str) -> str:
+    """How to see the sweep: `report OUT` draws it beside a run's results (it needs one)."""
+    from bench.analysis.results import find_results_csv
+
+    try:
+        find_results_csv(out)
+    except ValueError:
+        return (f"`dualnet-bench report {out}` draws it beside a run's results: run "
+                f"`dualnet-bench run --quick --out {out}` first (the sweep is kept).")
+    return f"`dualnet-bench report {out}` draws it"
+
 
 
 
@@ -269,8 +321,7 @@ def add_reproduce(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--jobs", "--workers", type=positive_int, default=os.cpu_count() or 1,
                    dest="jobs", help="single-threaded Dask worker processes on this machine "
                    "for the closed-loop runs (default: one per core; 1: this process)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run on the existing Dask cluster "
-                   "whose scheduler is at ADDRESS (e.g. tcp://10.0.0.5:8786)")
+    _add_scheduler(p)
     add_urdf_flags(p)
     p.set_defaults(func=_cmd_reproduce)
 
@@ -287,9 +338,14 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     for flag, given in (("--solvers", args.solvers), ("--periods-ms", args.periods_ms)):
         if given == []:
             raise UserError(f"{flag} names nothing; give one or more comma-separated values.")
-    results_dir(args.out)  # a folder that cannot be written fails now, not after the runs
+    if args.scheduler is not None and args.urdf is not None:
+        raise UserError("--urdf runs the real-robot closed loop on this machine's cores; "
+                        "leave out --scheduler (or --urdf).")
+    _check_cluster(args, args.jobs)
     names = available() if args.solvers is None else args.solvers
-    if urdf_entry(args):  # only the real-robot closed loop, on the user's arm
+    urdf = urdf_entry(args)
+    results_dir(args.out)  # a folder that cannot be written fails now, not after the runs
+    if urdf:  # only the real-robot closed loop, on the user's arm
         from bench.paper.robots import reproduce_robots
 
         files = reproduce_robots(args.out, names, args.quick, 1, urdf=(args.urdf, args.frame))

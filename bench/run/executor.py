@@ -17,21 +17,28 @@ from collections.abc import Iterable, Iterator
 from typing import Any, Protocol
 
 from bench.measure.isolate import WARMUP_DEADLINE_S, Isolated, deadline, die_with_parent
+from bench.measure.timing import InProcess, Repeats, SolveSpec, Timing
 from bench.run.config import Job
 from bench.run.store import make_row
-from bench.measure.timing import InProcess, Repeats, SolveSpec, Timing
 
 #: The one line a run on workers gives where the `dask` extra is not installed.
 DASK_MISSING = ("worker processes need Dask: install the extra with "
                 "`pip install 'dualnet-bench[dask]'`, or run in this process.")
-#: Seconds a scheduler given by address has to answer before the run is refused.
-CONNECT_TIMEOUT_S = 5.0
+#: Seconds a scheduler given by address has to answer, and then to show at least one
+#: worker, before the run is refused (the --connect-timeout-s option).
+CONNECT_TIMEOUT_S = 10.0
+#: Most worker processes a cluster on this machine may start: this many per core (more
+#: only queue for the cores and multiply the memory of the loaded solvers).
+WORKERS_PER_CORE = 4
+#: The protocols a scheduler address may name (distributed.comm's backends).
+PROTOCOLS = ("tcp", "tls", "inproc", "ws", "wss", "ucx")
 
 Row = dict[str, Any]
 
 
 class Solves(Protocol):
-    """A solve backend: bench.measure.timing.InProcess, or bench.measure.isolate.Isolated (a worker)."""
+    """A solve backend: bench.measure.timing.InProcess, or bench.measure.isolate.Isolated
+    (a worker)."""
 
     def solve(self, spec: SolveSpec, qp, history=(), repeats: int | Repeats = 1,
               time_limit_s: float = ..., new: bool = False,
@@ -122,15 +129,89 @@ def sigterm_as_interrupt() -> Iterator[None]:
 
 
 def make_executor(isolate: bool = False, workers: int | None = None,
-                  scheduler: str | None = None) -> Executor:
+                  scheduler: str | None = None,
+                  timeout_s: float = CONNECT_TIMEOUT_S) -> Executor:
     """The executor a run asks for: in this process when neither `workers` nor `scheduler`
-    is given (or workers = 0), else `Dask`."""
+    is given (or workers = 0), else `Dask` (`timeout_s`: for the scheduler and its workers)."""
     if scheduler is None and not workers:
         return Local(isolate)
-    return Dask(workers or 1, scheduler, isolate)
+    return Dask(workers or 1, scheduler, isolate, timeout_s)
 
 
 # --- Dask ------------------------------------------------------------------------------------
+def max_workers() -> int:
+    """The most worker processes on this machine: WORKERS_PER_CORE per core."""
+    return WORKERS_PER_CORE * (os.cpu_count() or 1)
+
+
+def check_workers(workers: int) -> int:
+    """`workers` if it is a positive count within `max_workers()`, else one ValueError."""
+    if isinstance(workers, bool) or not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"workers must be a positive number of processes, got {workers!r}.")
+    if workers > max_workers():
+        raise ValueError(f"{workers} worker processes is over {WORKERS_PER_CORE} per core of "
+                         f"this machine's {os.cpu_count() or 1} (at most {max_workers()}).")
+    return workers
+
+
+def check_address(address: str) -> str:
+    """A scheduler address of the form [PROTOCOL://]HOST:PORT (no traffic), else ValueError."""
+    import re
+
+    text = address.strip() if isinstance(address, str) else ""
+    proto, _, rest = text.rpartition("://")
+    if proto and proto not in PROTOCOLS:
+        raise ValueError(f"scheduler address {address!r} names the protocol {proto!r}; use one "
+                         f"of {', '.join(PROTOCOLS)}, e.g. tcp://127.0.0.1:8786.")
+    found = re.fullmatch(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(\d{1,5})", rest)
+    if proto != "inproc" and not (found and 1 <= int(found.group(2)) <= 65535):
+        raise ValueError(f"scheduler address {address!r} is not HOST:PORT (e.g. "
+                         "tcp://127.0.0.1:8786, as `dask scheduler` prints it).")
+    return text if proto else f"tcp://{text}"
+
+
+def scheduler_identity(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> dict:
+    """The scheduler's identity (its type and workers) once it shows a worker, the whole
+    exchange bounded by `timeout_s`: a closed port, a server that never answers or speaks
+    another protocol, or a scheduler without workers is one ValueError, not a hang."""
+    import asyncio
+
+    from distributed.core import rpc
+
+    address = check_address(address)
+    if not (isinstance(timeout_s, int | float) and 0 < timeout_s <= 3600):
+        raise ValueError(f"the connect timeout must be from 0 to 3600 s, got {timeout_s!r}.")
+    seen: list[dict] = []
+
+    async def ask() -> dict:
+        remote = rpc(address, timeout=timeout_s)
+        try:
+            while True:
+                seen.append(await remote.identity())
+                if not isinstance(seen[-1], dict) or seen[-1].get("workers"):
+                    return seen[-1]
+                await asyncio.sleep(0.1)
+        finally:
+            await remote.close_rpc()
+
+    try:
+        identity = asyncio.run(asyncio.wait_for(ask(), timeout_s))
+    except (OSError, TimeoutError, EOFError) as exc:
+        if seen and isinstance(exc, TimeoutError):
+            raise ValueError(f"the Dask scheduler at {address} has no worker after "
+                             f"{timeout_s:g} s; start one (`dask worker {address}`) or give "
+                             "a longer --connect-timeout-s.") from None
+        raise ValueError(f"no Dask scheduler answers at {address} within {timeout_s:g} s "
+                         f"({type(exc).__name__}); start one (`dask scheduler`), give a "
+                         "longer --connect-timeout-s, or leave out --scheduler.") from None
+    except Exception as exc:  # a server of another kind: its reply is not a Dask message
+        raise ValueError(f"the server at {address} is not a Dask scheduler "
+                         f"({type(exc).__name__}).") from None
+    if not isinstance(identity, dict) or identity.get("type") != "Scheduler":
+        raise ValueError(f"the server at {address} is not a Dask scheduler.")
+    return identity
+
+
 #: Per worker process: the solve backend its jobs share (an Isolated worker is kept warm).
 _WORKER_SOLVES: dict[bool, Solves] = {}
 
@@ -171,8 +252,11 @@ class Dask:
         except ImportError:
             raise ValueError(DASK_MISSING) from None
 
-        if isinstance(workers, bool) or not (isinstance(workers, int) and workers >= 1):
-            raise ValueError(f"workers must be a positive number of processes, got {workers!r}.")
+        if address is None:
+            check_workers(workers)
+        else:
+            address = check_address(address)
+            scheduler_identity(address, timeout_s)
         self.isolate, self.cluster = isolate, None
         # a worker may start the isolating child process; a crash is not retried elsewhere
         self._config = dask.config.set({"distributed.worker.daemon": False,
@@ -182,6 +266,7 @@ class Dask:
         try:
             if address is not None:
                 self.client = Client(address, timeout=timeout_s, set_as_default=False)
+                self._wait_for_workers(address, timeout_s)
             else:
                 self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
                                             processes=True, dashboard_address=None,
@@ -190,13 +275,30 @@ class Dask:
                 self.client = Client(self.cluster, set_as_default=False)
                 self.client.register_plugin(_die_with_run_plugin()(os.getpid()),
                                             name="die-with-run")
-        except (OSError, TimeoutError) as exc:
+        except TimeoutError as exc:
+            self._config.__exit__(None, None, None)
+            if str(exc).startswith("the Dask scheduler"):
+                raise ValueError(str(exc)) from None
+            raise ValueError(f"no Dask scheduler answers at {address} within {timeout_s:g} s "
+                             f"({type(exc).__name__}); start one (`dask scheduler`) or leave "
+                             "out --scheduler for a cluster on this machine.") from None
+        except OSError as exc:
             self._config.__exit__(None, None, None)
             raise ValueError(f"no Dask scheduler answers at {address} within {timeout_s:g} s "
                              f"({type(exc).__name__}); start one (`dask scheduler`) or leave "
                              "out --scheduler for a cluster on this machine.") from None
         finally:
             quiet.level = level
+
+    def _wait_for_workers(self, address: str, timeout_s: float) -> None:
+        """Refuse a cluster that shows no worker within `timeout_s` (it would wait forever)."""
+        try:
+            self.client.wait_for_workers(1, timeout=timeout_s)
+        except (TimeoutError, OSError):
+            self.client.close()
+            raise TimeoutError(f"the Dask scheduler at {address} has no worker after "
+                               f"{timeout_s:g} s; start one (`dask worker {address}`) or give "
+                               "a longer --connect-timeout-s.") from None
 
     def imap_unordered(self, fn: Any, items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
         """(item, fn(item)) for every item, computed on the cluster, as each finishes."""
