@@ -69,6 +69,8 @@ def test_quantile_above_every_sample_stays_above():
 def test_every_cell_has_20_problems_half_of_them_bound_active(grid):
     cfg, cells = grid
     for spec, pset in cells:
+        if spec.infeasible:  # the infeasible sets: every item infeasible on purpose
+            continue
         assert len(pset) >= 20, spec.label
         assert active_share(pset) >= 0.5, (spec.label, active_share(pset))
 
@@ -148,8 +150,11 @@ def test_jobs_skip_outside_the_subset_for_the_named_solvers_only(grid):
 def test_default_subsets_are_recorded_and_checked():
     from dataclasses import asdict
 
+    import solvers
+
     cfg = plan.GridConfig()
-    assert asdict(cfg)["subsets"] == plan.SLOW_SUBSETS  # meta.json stores asdict(cfg)
+    assert asdict(cfg)["subsets"] == plan.slow_subsets()  # meta.json stores asdict(cfg)
+    assert asdict(cfg)["subsets"]["cvxpy"] == solvers.info("cvxpy").slow_subset == 4
     with pytest.raises(ValueError, match="subsets"):
         plan.GridConfig(subsets={"cvxpy": 0})
     with pytest.raises(ValueError, match="seeds"):

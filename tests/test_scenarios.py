@@ -168,8 +168,8 @@ def test_a_registered_scenario_reaches_the_cli_the_grid_and_the_generator(solo, 
     assert scenarios.names()[-1] == "solo" and "solo" not in scenarios.names(hard=True)
     assert "solo" in _choices("problems") and "solo" in _choices("export")
     assert SetSpec("solo") in GridConfig().sets()  # the default grid
-    params = sets.set_params(SetSpec("solo"), GridConfig())
-    assert params["kind"] == "plain" and params["period_s"] == 0.02  # the entry's data
+    recipe = sets.recipe(SetSpec("solo"), GridConfig())
+    assert recipe.bounds == "paper" and recipe.period_s == 0.02  # the entry's data
     pset = sets.build_set(SetSpec("solo"), GridConfig(count=3, cache=False))
     # the grid's sets: every item with its speed budget (bench.problems.budget), named by it
     from bench.problems.budget import BUDGET

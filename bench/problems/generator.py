@@ -25,11 +25,11 @@ from bench.scenarios.registry import BENCHMARK_PERIOD_S, Scenario, make_scenario
 from solvers.exact import solve_modules
 from solvers.problem import CoopQP
 
-SCHEMA = "dualnet-bench/problem-set/4"
-#: Older schemas still read: /3 had one shared v_d per QP, /2 kept one earlier QP (a history
-#: of one), /1 none.
-OLD_SCHEMAS = ("dualnet-bench/problem-set/3", "dualnet-bench/problem-set/2",
-               "dualnet-bench/problem-set/1")
+SCHEMA = "dualnet-bench/problem-set/5"
+#: Older schemas still read: /4 had no margin or kappa per item, /3 one shared v_d per QP,
+#: /2 kept one earlier QP (a history of one), /1 none.
+OLD_SCHEMAS = ("dualnet-bench/problem-set/4", "dualnet-bench/problem-set/3",
+               "dualnet-bench/problem-set/2", "dualnet-bench/problem-set/1")
 #: Earlier QPs of the rollout each item keeps (t - 2 period_s, t - period_s).
 HISTORY = 2
 #: A joint counts as at its bound when within this (rad/s) of it.
@@ -40,7 +40,9 @@ ACTIVE_TOL = 1e-9
 class ProblemItem:
     """One QP (5) with its exact answer. solution/y/z_box are None where infeasible;
     `history` holds the QPs one and two periods earlier on the same rollout, oldest first
-    (fewer near t = 0)."""
+    (fewer near t = 0); `margin` and `kappa_free` say how far the QP is from infeasible and
+    how well conditioned its free-joint block is (bench.problems.margin; NaN: not measured).
+    """
 
     name: str
     qp: CoopQP
@@ -50,6 +52,8 @@ class ProblemItem:
     y: np.ndarray | None = None
     z_box: np.ndarray | None = None
     history: tuple[CoopQP, ...] = ()
+    margin: float = np.nan
+    kappa_free: float = np.nan
 
     @property
     def previous(self) -> CoopQP | None:
@@ -126,6 +130,8 @@ class ProblemSet:
             meta=np.array(json.dumps(self.meta)),
             names=np.array([it.name for it in items], dtype=str),
             t=np.array([it.t for it in items], dtype=float),
+            margin=np.array([it.margin for it in items], dtype=float),
+            kappa_free=np.array([it.kappa_free for it in items], dtype=float),
             k=np.array([it.qp.k for it in items], dtype=np.int64),
             n=np.array([it.qp.n for it in items], dtype=np.int64),
             m=np.array([m for it in items for m in it.qp.ms], dtype=np.int64),
@@ -204,13 +210,15 @@ def _unpack(a: dict[str, np.ndarray]) -> ProblemSet:
              **{key: np.zeros(0) for key in _PREV_KEYS}}
     if "per_arm" not in a:  # schema /3 and older: one v_d (n,) per QP
         a = {**a, "per_arm": np.zeros(count, dtype=bool)}
+    if "margin" not in a:  # schema /4 and older: not measured
+        a = {**a, "margin": np.full(count, np.nan), "kappa_free": np.full(count, np.nan)}
     if "prev_per_arm" not in a:
         a = {**a, "prev_per_arm": np.zeros(int(np.sum(a["history_len"])), dtype=bool)}
     shared = {"": iter(a["per_arm"].tolist()), "prev_": iter(a["prev_per_arm"].tolist())}
     readers = {key: _Reader(key, a[key]) for key in
                ("J", "v_d", "lower", "upper", "q", "x", "y", "z_box", *_PREV_KEYS)}
     arm_m = _Reader("m", a["m"])
-    for key in ("t", "k", "n", "feasible", "history_len", "per_arm"):
+    for key in ("t", "k", "n", "feasible", "history_len", "per_arm", "margin", "kappa_free"):
         if a[key].shape != (count,):
             raise ValueError(f"array {key!r} has shape {a[key].shape}, expected ({count},)")
     if a["prev_per_arm"].shape != (int(np.sum(a["history_len"])),):
@@ -228,7 +236,7 @@ def _unpack(a: dict[str, np.ndarray]) -> ProblemSet:
             x, y, z = (take["x"](qp.size).copy(), take["y"](k * n).copy(),
                        take["z_box"](qp.size).copy())
         items.append(ProblemItem(str(a["names"][j]), qp, x, configs, float(a["t"][j]), y, z,
-                                 history))
+                                 history, float(a["margin"][j]), float(a["kappa_free"][j])))
     for r in (*readers.values(), arm_m):
         r.done()
     return ProblemSet(str(a["scenario"]), float(a["period_s"]), items,

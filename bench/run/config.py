@@ -10,6 +10,7 @@ from typing import Any
 
 import solvers
 from bench.scenarios import registry as scenarios
+from bench.world import models
 from bench.names import set_label
 from bench.measure.timing import Repeats
 from solvers.base import PRESETS
@@ -21,8 +22,11 @@ K_SWEEP = (1, 2, 4, 8, 16, 32, 64)
 M_SWEEP = (4, 6, 7, 10, 15, 20, 30)
 SWEEP_M, SWEEP_K = 6, 2
 
+#: The default grid's infeasible sets (scenario, k, m): a random team and a pose task on
+#: real arms with Remark 1's bounds, count problems each, every box shrunk past feasibility.
+INFEASIBLE_SETS = (("random", SWEEP_K, SWEEP_M), ("pandas_tray", None, None))
+
 #: Reference solvers skipped by default (their rows would compare the reference with itself).
-REFERENCE = frozenset({"exact"})
 
 
 def grid_scenarios() -> tuple[str, ...]:
@@ -32,15 +36,22 @@ def grid_scenarios() -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class SetSpec:
-    """One problem set of the grid: a scenario, and k and m for teams of any size."""
+    """One problem set of the grid: a scenario, and k and m for teams of any size;
+    `infeasible`: the set's boxes shrunk past feasibility (GridConfig.infeasible); `robot`: a
+    conditioning set of that shipped robot (scenario "conditioning")."""
 
     scenario: str
     k: int | None = None
     m: int | tuple[int, ...] | None = None
+    infeasible: bool = False
+    robot: str | None = None
 
     @property
     def label(self) -> str:
-        return set_label(self.scenario, self.k, self.m)
+        if self.robot is not None:
+            return f"{self.scenario}-{self.robot}"
+        return set_label(self.scenario, self.k, self.m) + ("-infeasible" if self.infeasible
+                                                          else "")
 
 
 @dataclass(frozen=True)
@@ -65,7 +76,7 @@ class GridConfig:
     seeds: int = 4
     #: solver name -> problems per cell it runs (`subset`): the slow ones, so that the default
     #: grid fits 10 minutes on 2 cores
-    subsets: dict[str, int] = field(default_factory=lambda: dict(SLOW_SUBSETS))
+    subsets: dict[str, int] = field(default_factory=lambda: slow_subsets())
     repeats: int = 3
     target_time_s: float = 1e-3
     max_repeats: int = 1000
@@ -78,7 +89,14 @@ class GridConfig:
     #: True: every set at the paper's bounds (eta = 1 rad/s, items from t = 0); False: each
     #: scenario's own bounds (the benchmark sets tighten eta so that bounds are active)
     paper_bounds: bool = False
-    #: keep built sets under bench.run.recipes.cache_dir() (keyed by parameters and generator code)
+    #: the infeasible sets of the default grid (INFEASIBLE_SETS, where the grid keeps its
+    #: scenario and default sweeps): each item's box shrunk to (1 - infeasible) times its least
+    #: feasible scale (bench.problems.budget.infeasible_item); 0: none
+    infeasible: float = 0.1
+    #: shipped robots (bench.world.models) whose conditioning sets the grid holds
+    #: (bench.problems.conditioning, `run --grid conditioning`)
+    robots: tuple[str, ...] = ()
+    #: keep built sets under bench.problems.cache.cache_dir() (keyed by parameters and generator code)
     cache: bool = True
     solver_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: solver name -> the largest k it runs at (a team size cap, e.g. for dense solvers)
@@ -134,12 +152,22 @@ class GridConfig:
             else:
                 pairs = [(k, m) for k in (self.ks or (SWEEP_K,)) for m in (self.ms or (SWEEP_M,))]
             out.extend(SetSpec(name, k, m) for k, m in dict.fromkeys(pairs))
+        if self.infeasible and self.ks is None and self.ms is None:
+            out.extend(SetSpec(name, k, m, infeasible=True) for name, k, m in INFEASIBLE_SETS
+                       if name in self.scenarios)
+        out.extend(SetSpec("conditioning", robot=robot) for robot in self.robots)
         return out
 
     def solver_names(self) -> list[str]:
+        """The grid's solvers; each table of `solver_options` is checked by making its solver
+        with it (an unknown solver or option is refused here, not as a grid of error rows)."""
+        if self.solver_options:
+            solvers.check_names(list(self.solver_options), include_harness=True)
+            for name, options in self.solver_options.items():
+                solvers.make(name, self.presets[0], **options)
         if self.solvers is not None:
             return solvers.check_names(self.solvers, include_harness=True)
-        return [n for n in solvers.available() if n not in REFERENCE]
+        return [n for n in solvers.available() if not solvers.info(n).reference]
 
     def timing_repeats(self) -> Repeats:
         return Repeats(self.repeats, self.target_time_s, self.max_repeats,
@@ -179,14 +207,25 @@ def _check_kinds(cfg: GridConfig) -> None:
         if not isinstance(value, tuple):
             what = {"ks": "positive arm counts", "ms": "positive joint counts"}
             raise ValueError(f"{name} must list {what.get(name, 'names')}, got {value!r}.")
-        if not value:
+        if not value and not (name == "scenarios" and cfg.robots):
             raise ValueError(f"{name} is empty; name at least one.")
+        twice = sorted({str(v) for v in value if value.count(v) > 1})
+        if twice:  # each key would be written twice, and resume then refuses the folder
+            raise ValueError(f"{name} lists {', '.join(twice)} more than once; name each once.")
         if name in ("scenarios", "presets", "modes", "solvers") and not all(
                 isinstance(v, str) and v for v in value):
             raise ValueError(f"{name} must list names, got {value!r}.")
     for name in ("paper_bounds", "cache"):
         if not isinstance(getattr(cfg, name), bool):
             raise ValueError(f"{name} must be true or false, got {getattr(cfg, name)!r}.")
+    shrink = cfg.infeasible
+    if not (isinstance(shrink, int | float) and not isinstance(shrink, bool)
+            and 0 <= shrink < 1):
+        raise ValueError(f"infeasible must be a box shrink in [0, 1), got {shrink!r}.")
+    if not (isinstance(cfg.robots, tuple) and all(isinstance(r, str) for r in cfg.robots)):
+        raise ValueError(f"robots must list shipped robot names, got {cfg.robots!r}.")
+    for robot in cfg.robots:
+        models.spec(robot)
     seed = cfg.seed
     if not (isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed <= LIMITS["seed"]):
         raise ValueError(f"seed must be an integer from 0 to 2**63 - 1, got {seed!r}.")
@@ -213,10 +252,12 @@ def _check_kinds(cfg: GridConfig) -> None:
 #: 25 s each (a thread team woken for each call: ~8 ms), dense ProxQP, HiGHS and SCS through
 #: qpsolvers 12-16 s, the numpy network and cvxpy 2-30 ms per call; the others 4-9 s. On the
 #: stiff singular and pandas_tray cells the RK4 network took 92 s with all 20 problems and the
-#: numpy network 69 s with 4 (most of them at the 1 s time limit).
-SLOW_SUBSETS = {"dualnet-ode": 2, "dualnet-numpy": 2, "cvxpy": 4, "dualnet-parallel": 5,
-                "proxsuite-batch": 5, "qpsolvers:quadprog": 5, "dualnet-rk4": 5,
-                "qpsolvers:proxqp": 8, "qpsolvers:highs": 8, "qpsolvers:scs": 8}
+#: numpy network 69 s with 4 (most of them at the 1 s time limit). Each count is its class's
+#: `slow_subset` (dualnet-ode, dualnet-numpy 2; cvxpy 4; dualnet-parallel, proxsuite-batch,
+#: qpsolvers:quadprog, dualnet-rk4 5; qpsolvers:proxqp, highs, scs 8).
+def slow_subsets() -> dict[str, int]:
+    """Problems per cell of each slow solver: the classes' `slow_subset` (solvers.info)."""
+    return {n: v for n, v in solvers.traits("slow_subset").items() if v is not None}
 
 
 def subset(count: int, size: int | None) -> list[int]:
@@ -238,16 +279,33 @@ def quick_config() -> GridConfig:
     return GridConfig(ks=(2, 8), ms=(6,), count=2, repeats=1, presets=("mid",))
 
 
+def conditioning_config() -> GridConfig:
+    """The conditioning grid (`run --grid conditioning`): one conditioning set per shipped
+    robot (bench.problems.conditioning: 2 tasks per configuration), every solver, cold, `mid`,
+    one timed call per problem (what it measures is success and iterations, not time)."""
+    return GridConfig(scenarios=(), robots=tuple(models.ROBOTS), presets=("mid",),
+                      modes=("cold",), count=2, infeasible=0.0, repeats=1, target_time_s=0.0)
+
+
+#: Largest grid config read, bytes (a grid fits in a few hundred).
+MAX_CONFIG_BYTES = 1 << 20
+
+
 def load_config(path: str | os.PathLike, base: GridConfig | None = None) -> GridConfig:
     """A GridConfig from a TOML file whose keys are GridConfig's fields (e.g. `ks = [1, 2]`,
     `ms = [6, [4, 6, 7]]`, `solvers = ["osqp"]`, `[solver_options.dualnet] step = 0.5`)."""
     import tomllib
 
+    with open(path, "rb") as f:  # capped: /dev/zero or a huge file is refused, not read
+        raw = f.read(MAX_CONFIG_BYTES + 1)
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ValueError(f"{path} is over {MAX_CONFIG_BYTES // 1024} kB: not a grid config.")
     try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path} is not valid TOML: {exc}.") from None
+    except RecursionError:
+        raise ValueError(f"{path} is nested too deeply to be a grid config.") from None
     allowed = set(GridConfig.__dataclass_fields__)
     unknown = sorted(set(data) - allowed)
     if unknown:

@@ -15,14 +15,15 @@ from __future__ import annotations
 import os
 from dataclasses import replace
 
-from bench.run.config import GridConfig
+import solvers
+from bench.run.config import GridConfig, conditioning_config
 
 SCALE_KS = (1, 4, 16, 64, 256, 1024)
 SCALE_M = 7
 #: Decentralised (one module per arm) and sparse solvers: every k.
 PER_MODULE = ("dualnet", "dualnet-parallel", "proxsuite-batch", "proxsuite-modules")
 SPARSE = ("osqp", "clarabel")
-#: Solvers on the dense stacked QP (5): only where `dense_fits`.
+#: Solvers on the dense stacked QP (5) (their class's `dense`): only where `dense_fits`.
 DENSE = ("proxsuite", "daqp")
 SCALE_SOLVERS = PER_MODULE + SPARSE + DENSE
 #: Largest factorisation a dense solver may need per iteration in the grid (about a second
@@ -73,7 +74,7 @@ def dense_max_k(ks: tuple[int, ...], m: int, n: int = 3, memory: float | None = 
 def check_dense(cfg: GridConfig, memory: float | None = None) -> None:
     """Refuse, before any work, a grid whose dense solvers would not fit in memory at its
     largest team (one line with the estimate)."""
-    dense = [s for s in cfg.solver_names() if s in DENSE]
+    dense = [s for s in cfg.solver_names() if solvers.info(s).dense]
     if not dense or not cfg.ks:
         return
     have = available_bytes() if memory is None else memory
@@ -97,10 +98,11 @@ def scale_config(ks: tuple[int, ...] = SCALE_KS, m: int = SCALE_M,
     cap = dense_max_k(ks, m, memory=memory)
     return GridConfig(scenarios=("random",), ks=tuple(ks), ms=(m,), solvers=SCALE_SOLVERS,
                       presets=("mid",), modes=("warm",), count=3, seeds=1, repeats=3,
-                      subsets={}, max_k={name: cap for name in DENSE})
+                      subsets={}, infeasible=0.0,
+                      max_k={name: cap for name in SCALE_SOLVERS if solvers.info(name).dense})
 
 
-GRIDS = {"scale": scale_config}
+GRIDS = {"scale": scale_config, "conditioning": conditioning_config}
 
 
 def named_grid(name: str, **kw) -> GridConfig:
