@@ -75,7 +75,7 @@ class ClarabelSolver(Solver):
             solver = None
         return qp, qp.csc((1.0, -1.0)), _rhs(qp), solver, (qp.k * qp.n, qp.size)
 
-    def run(self, job: tuple) -> Outcome:
+    def run(self, job: tuple) -> tuple:
         qp, A, b, solver, rows = job
         if solver is None:
             cones = [clarabel.ZeroConeT(qp.k * qp.n), clarabel.NonnegativeConeT(2 * qp.size)]
@@ -84,18 +84,16 @@ class ClarabelSolver(Solver):
             self._cache[qp.shape] = solver
         else:
             solver.update(A=A.data, b=b)
-        sol = solver.solve()
-        return Outcome(sol.status, sol.x, sol.z, None, sol.iterations, sol.solve_time,
-                       {"rows": rows})
+        return solver.solve(), rows  # the read-out of sol.x, sol.z is convert's, untimed
 
-    def convert(self, out: Outcome) -> Outcome:
-        """Clarabel's status in ours; its z (a list) split into y = z_eq and
-        z_box = z_upper - z_lower."""
-        kn, N = out.extras["rows"]
-        z = np.asarray(out.y, dtype=float)
-        return out._replace(status=_STATUS.get(out.status, "error"), y=z[:kn],
-                            z_box=z[kn:kn + N] - z[kn + N:],
-                            extras={"backend_status": str(out.status)})
+    def convert(self, out: tuple) -> Outcome:
+        """Clarabel's solution read out (its x and z are lists made on access), its status in
+        ours; z split into y = z_eq and z_box = z_upper - z_lower."""
+        sol, (kn, N) = out
+        z = np.asarray(sol.z, dtype=float)
+        return Outcome(_STATUS.get(sol.status, "error"), np.asarray(sol.x, dtype=float),
+                       z[:kn], z[kn:kn + N] - z[kn + N:], sol.iterations, sol.solve_time,
+                       {"backend_status": str(sol.status)})
 
 
 def _rhs(qp: CoopQP) -> np.ndarray:

@@ -99,6 +99,8 @@ class CVXPYSolver(Solver):
 
     name = "cvxpy"
     realtime = False
+    warm_starts = False  # CLARABEL, the default backend, takes no start
+    slow_subset = 4
     distributions = ("cvxpy",)
 
     def __init__(self, preset="mid", backend: str = "CLARABEL", **options: Any) -> None:
@@ -130,7 +132,7 @@ class CVXPYSolver(Solver):
         reuse = self.backend not in _ITERATE_WARM or x0 is not None
         return compiled, _hcat(qp), qp.b, qp.lb, qp.ub, x0, reuse
 
-    def run(self, job: tuple) -> Outcome:
+    def run(self, job: tuple) -> tuple:
         c, J, b, lo, hi, x0, reuse = job
         c.J.value, c.b.value, c.lo.value, c.hi.value = J, b, lo, hi
         if x0 is not None:
@@ -138,6 +140,12 @@ class CVXPYSolver(Solver):
         prob = c.problem
         prob.solve(solver=self.backend, warm_start=reuse and c.compiled, **self.settings)
         c.compiled = True
+        return c, prob  # its values stay until the next solve: read out in convert
+
+    def convert(self, out: tuple) -> Outcome:
+        """The variable's value and the constraints' duals read out (untimed), in our
+        convention: y = the equality duals, z_box = upper minus lower bound duals."""
+        c, prob = out
         x = c.x.value
         y = z = None
         if x is not None:

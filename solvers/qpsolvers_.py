@@ -77,7 +77,11 @@ _TIME_LIMIT_KEYS = {"clarabel": "time_limit", "daqp": "time_limit", "highs": "ti
 _QPSOLVERS_KEYS: dict[str, tuple[str, ...]] = {"osqp": ("raise_error",), "piqp": ("backend",),
                                               "proxqp": ("backend",)}
 #: Distribution that provides each qpsolvers backend, for versions().
-_DISTRIBUTIONS = {"highs": "highspy", "proxqp": "proxsuite"}
+_DISTRIBUTIONS = {"highs": "highspy", "proxqp": "proxsuite", "gurobi": "gurobipy",
+                  "qpoases": "qpoases", "hpipm": "hpipm_python", "qpalm": "qpalm",
+                  "kvxopt": "kvxopt", "jaxopt_osqp": "jaxopt", "qpax": "qpax",
+                  "sip": "sip-python", "mosek": "mosek", "ecos": "ecos", "cvxopt": "cvxopt",
+                  "nppro": "nppro", "pdhcg": "pdhcg", "gurobipy": "gurobipy"}
 #: Backends whose qpsolvers interface uses `initvals` (the others warn that they ignore it).
 _WARM = ("daqp", "osqp", "proxqp", "scs")
 #: Backends whose Python bindings refuse read-only arrays: they get writable copies, made
@@ -119,6 +123,11 @@ def _settings(backend: str) -> tuple[str, ...] | None:
 
         return tuple(inspect.signature(quadprog.solve_qp).parameters)[5:]  # after G a C b meq
     return None
+
+
+def distribution(backend: str) -> str:
+    """The distribution (pip name) that provides qpsolvers' backend `backend`."""
+    return _DISTRIBUTIONS.get(backend, backend)
 
 
 def tolerance_options(backend: str, tol) -> dict[str, Any]:
@@ -189,7 +198,7 @@ class QpsolversSolver(Solver):
 
     def versions(self) -> dict[str, str]:
         return {"qpsolvers": qpsolvers.__version__,
-                self.backend: distribution_version(_DISTRIBUTIONS.get(self.backend, self.backend))}
+                self.backend: distribution_version(distribution(self.backend))}
 
     def _time_limit_changed(self) -> None:
         key = _TIME_LIMIT_KEYS.get(self.backend)
@@ -204,12 +213,18 @@ class QpsolversSolver(Solver):
                                           for a in problem.unpack()))
         return problem, x0
 
-    def run(self, job: tuple) -> Outcome:
+    def run(self, job: tuple) -> tuple:
         problem, x0 = job
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             sol = qpsolvers.solve_problem(problem, solver=self.backend, initvals=x0,
                                           **self.settings)
+        return sol, caught  # qpsolvers' Solution, read out in convert (untimed)
+
+    def convert(self, out: tuple) -> Outcome:
+        """qpsolvers' Solution in our statuses (its own flag, the backend's status text and
+        warnings), the duals as float arrays."""
+        sol, caught = out
         text = _status_text(sol, caught)
         seconds = math.nan if sol.solve_time is None else float(sol.solve_time)
         return Outcome(_status(sol, text), sol.x, _array(sol.y), _array(sol.z_box),
@@ -231,6 +246,29 @@ def _iterations(sol: qpsolvers.Solution) -> int:
     return 0
 
 
+#: Traits of backends that differ from QpsolversSolver's (solvers.base.Solver): the slow ones'
+#: problems per grid cell, and those that give no infeasibility status through qpsolvers.
+_TRAITS: dict[str, dict[str, Any]] = {
+    "quadprog": {"slow_subset": 5, "certifies_infeasible": False},
+    "highs": {"slow_subset": 8, "certifies_infeasible": False},
+    "daqp": {"certifies_infeasible": False},
+    "proxqp": {"slow_subset": 8}, "scs": {"slow_subset": 8},
+}
+
+
+def backend_class(backend: str) -> type[QpsolversSolver]:
+    """The class of "qpsolvers:<backend>", its traits as class attributes (solvers.info)."""
+    def __init__(self, preset="mid", **options: Any) -> None:
+        QpsolversSolver.__init__(self, backend, preset, **options)
+
+    name = f"Qpsolvers_{backend}"
+    cls = type(name, (QpsolversSolver,), {
+        "__init__": __init__, "__module__": __name__, "__qualname__": name,
+        "name": f"qpsolvers:{backend}", "warm_starts": backend in _WARM,
+        **_TRAITS.get(backend, {})})
+    globals()[name] = cls  # found by name, as pickle looks a class up
+    return cls
+
+
 for _backend in qpsolvers.available_solvers:
-    register(f"qpsolvers:{_backend}",
-             lambda preset="mid", _b=_backend, **kw: QpsolversSolver(_b, preset, **kw))
+    register(f"qpsolvers:{_backend}", backend_class(_backend))
