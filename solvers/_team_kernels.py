@@ -27,8 +27,10 @@ trajectory is that of one unchunked run) and stops with code TIME_LIMIT once pas
 from __future__ import annotations
 
 import math
+import os
 import time
 
+import numba
 import numpy as np
 from numba import njit, prange, types
 from numba.core import cgutils
@@ -45,6 +47,18 @@ from solvers._dualnet_kernels import (
     extrapolate,
     rk4,
 )
+
+# Threads of the prange kernel. OpenMP first: its parallel region starts in ~1.5 us here,
+# numba's own workqueue in ~120 us (TBB is not in numba's pip dependencies). Passive waiting
+# by default: a spinning OpenMP thread holds its core after each region, so on a machine with
+# no idle core the spinning team made the kernel ~4x slower (k = 1024: median 14 ms spinning,
+# 3.8 ms passive, against 1 ms serial). OpenMP reads OMP_WAIT_POLICY once, when it is loaded,
+# and qpsolvers, proxsuite and pinocchio load it on import: so `solvers/__init__.py` sets the
+# default PASSIVE first thing (a user's own OMP_WAIT_POLICY or NUMBA_THREADING_LAYER decides).
+if "NUMBA_THREADING_LAYER" not in os.environ and \
+        "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
+    numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
+
 
 TIME_LIMIT = 3
 #: Kinds of bad input `check_inputs` names (its code is 8 arm + kind).

@@ -202,9 +202,9 @@ class Solver(ABC):
     The timing protocol lives here, once (`solve`): an untimed `prepare` puts the QP into the
     backend's own input (the counterpart of reading a problem file in qpbenchmark), then the
     timed `run` makes only the backend's own calls (set-up or data update, solve); `convert`
-    (untimed, right after) reads x, y, z out and brings them to our convention. Guarding, the keep rule (a
-    finite x of the right size), the clock status and the failure Results are done here for
-    every backend.
+    (untimed, right after) reads x, y, z out and brings them to our convention. Guarding, the
+    keep rule (a finite x of the right size), the clock status and the failure Results are
+    done here for every backend.
 
     A backend sets `name`, translates the preset into its options in `__init__`, and
     implements `prepare` and `run`. Options given by hand override the preset's.
@@ -215,6 +215,16 @@ class Solver(ABC):
     warm_starts: ClassVar[bool] = True
     #: Whether a closed loop at T_s = 1 ms over the paper's whole tasks is affordable.
     realtime: ClassVar[bool] = True
+    #: Whether it factors the whole stacked KKT system (one dense matrix for all k arms): the
+    #: scale grid caps its k by the memory and flops of that matrix.
+    dense: ClassVar[bool] = False
+    #: Problems per grid cell for a slow solver (None: every problem of the cell).
+    slow_subset: ClassVar[int | None] = None
+    #: Whether it is the exact reference the others are checked against (not timed in a grid).
+    reference: ClassVar[bool] = False
+    #: Whether an infeasible QP gets the status "infeasible" (a certificate), not only found
+    #: False.
+    certifies_infeasible: ClassVar[bool] = True
     #: The preset as the backend's own options: option name -> ABS, REL or a fixed value.
     tolerance_names: ClassVar[Mapping[str, Any]] = {}
     #: Distributions whose versions are stored with the results (`versions`).

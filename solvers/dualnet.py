@@ -62,7 +62,6 @@ state (the team's x is its output). The ODE network stops by a terminal event.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -92,13 +91,6 @@ __all__ = ["DualNet", "DualNetParallel", "DualNetRK4",
 #: Status of each kernel code, and of the team's code.
 STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
 DEFAULT_MAX_ITER = 200_000
-
-# OpenMP first: its parallel region starts in ~1.5 us here, numba's own workqueue in ~120 us
-# (and TBB is not in numba's pip dependencies); a user's NUMBA_THREADING_LAYER still decides.
-if "NUMBA_THREADING_LAYER" not in os.environ and \
-        "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
-    numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
-
 
 def module_field(J: np.ndarray, v_d: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                  lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -233,6 +225,13 @@ class DualNet(Solver):
     <= tol and |lambda_i^T (J_i theta_dot_i - v_i)| <= tol / k, see the module docstring),
     warm_mode ("extrapolate", the default: start from the guarded prediction 2 lambda_k -
     lambda_{k-1}; "previous": from lambda_k), latency (True: measure each module's wall time).
+
+    Set-up is timed as the peers' is: the first solve of a team shape builds its workspace
+    (`solvers.team_api.NetworkTeam`: buffers, header, ~10 us) inside `run`, as DAQP builds its
+    Model and OSQP its workspace there, so in cold mode (a fresh solver per timed call) both
+    sides pay their construction. Compilation is not timed on either side: numba's compiled
+    kernel is looked up in `prepare` (compiled there on a process's first use, or loaded from
+    numba's cache), as a peer's compiled library is loaded when it is imported.
     """
 
     name: ClassVar[str] = "dualnet"
