@@ -48,7 +48,7 @@ def test_self_contained_and_plots_inline(tmp_path):
 def test_tables_are_sortable_and_numbers_formatted():
     page = render_html("t", [("table", pd.DataFrame({"a": [3.14159, float("nan")]}))])
     assert '<table class="sortable">' in page and "addEventListener('click'" in page
-    assert "<td>3.14</td>" in page and "<td>—</td>" in page
+    assert '<td class="n">3.14</td>' in page and "<td>—</td>" in page
     assert "<th></th>" not in page  # a default index is not shown
 
 
@@ -57,3 +57,23 @@ def test_bad_blocks_are_refused(tmp_path):
         render_html("t", [("script", "x")])
     with pytest.raises(ValueError, match="no plot"):
         render_html("t", [("img", tmp_path / "missing.png")])
+
+
+def test_markdown_blocks_read_the_reports_own_markdown(tmp_path):
+    from bench.analysis.html import markdown_blocks
+    from bench.analysis.tables import markdown_table
+
+    png = _png(tmp_path / "p.png")
+    frame = pd.DataFrame({"a|b": ["<script>x</script>", "1.5"]}, index=["r1", "r2"])
+    text = "\n".join(["# Title", "", "## Part", "", "**A table**", "",
+                      markdown_table(frame, index_name="solver"), "", "- one", "- two", "",
+                      "Some text", "over two lines.", "", f"![a plot]({png.name})", ""])
+    blocks = markdown_blocks(text, tmp_path)
+    kinds = [b[0] for b in blocks]
+    assert kinds == ["h1", "h2", "h3", "table", "ul", "p", "img"]
+    table = blocks[3][1]
+    assert list(table.columns) == ["solver", "a|b"]  # the escaped pipe is one column's name
+    assert table.iloc[0].tolist() == ["r1", "<script>x</script>"]  # unescaped, once
+    assert blocks[4][1] == ["one", "two"] and blocks[5][1] == "Some text over two lines."
+    page = render_html("t", blocks)
+    assert "&lt;script&gt;x&lt;/script&gt;" in page and "&amp;lt;" not in page

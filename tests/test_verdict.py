@@ -89,7 +89,8 @@ def test_markdown_fits_one_screen_and_carries_the_figures():
     text = verdict_markdown(verdict_table(_cells()))
     assert len(text.splitlines()) <= 40
     assert "daqp 10 [9, 11] µs, 100% of 2000" in text
-    assert "k <= 4: daqp" in text
+    assert "- 1 kHz: osqp for every family and k, except random: k <= 4: daqp; k >= 16: osqp" \
+        in text
 
 
 def test_markdown_escapes_names():
@@ -145,3 +146,17 @@ def test_grid_cells_judge_the_call_time_against_half_the_period():
     assert table[table["period_s"] == 1e-3].empty
     assert recommendation(table) == ["transport, 1 kHz: k = 2: none",
                                      "transport, 500 Hz: k = 2: slow"]
+
+
+def test_summary_names_the_usual_winner_and_the_exceptions():
+    from bench.analysis.verdict import summary
+
+    cells = pd.DataFrame([_cell("daqp", 2, 10e-6, family="transport"),
+                          _cell("daqp", 3, 10e-6, family="tracking"),
+                          _cell("daqp", 8, 10e-6), _cell("daqp", 64, 1e-3, rate=0.5),
+                          _cell("osqp", 64, 2e-4)])
+    assert summary(verdict_table(cells)) == [
+        "1 kHz: daqp for every family and k, except random: k = 8: daqp; k = 64: osqp"]
+    cells.loc[4, "accurate"] = False  # the near miss: nobody left at k = 64
+    assert summary(verdict_table(cells)) == [
+        "1 kHz: daqp for every family and k, except random: k = 8: daqp; k = 64: none"]

@@ -25,9 +25,9 @@ _STYLE = """
 body{font-family:system-ui,sans-serif;max-width:1300px;margin:1em auto;padding:0 1em;
 color:#222;line-height:1.4}
 table{border-collapse:collapse;margin:.5em 0 1.2em;font-size:13px}
-th,td{border:1px solid #ccc;padding:3px 7px;text-align:right;vertical-align:top}
+th,td{border:1px solid #ccc;padding:3px 7px;text-align:left;vertical-align:top}
 th{background:#eef;cursor:pointer;user-select:none}
-th:first-child,td:first-child{text-align:left}
+td.n{text-align:right}
 tr:nth-child(even) td{background:#f8f8fb}
 img{max-width:100%;border:1px solid #ddd;margin:.5em 0}
 pre{background:#f4f4f4;padding:.5em;overflow-x:auto}
@@ -61,6 +61,15 @@ def _esc(value: Any) -> str:
     return html.escape(text, quote=True)
 
 
+_NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
+def _td(value: Any) -> str:
+    """A cell, right-aligned where it holds a number."""
+    text = _esc(value)
+    return f'<td class="n">{text}</td>' if _NUMBER.match(text) else f"<td>{text}</td>"
+
+
 def table_html(frame: pd.DataFrame) -> str:
     """A DataFrame as a sortable HTML table (the index as the first column unless it is the
     default 0..n-1 range), every header and cell escaped."""
@@ -72,7 +81,7 @@ def table_html(frame: pd.DataFrame) -> str:
     out.append("</tr></thead><tbody>")
     for idx, row in frame.iterrows():
         cells = ([idx] if show_index else []) + row.tolist()
-        out.append("<tr>" + "".join(f"<td>{_esc(v)}</td>" for v in cells) + "</tr>")
+        out.append("<tr>" + "".join(_td(v) for v in cells) + "</tr>")
     out.append("</tbody></table>")
     return "".join(out)
 

@@ -21,7 +21,7 @@ import pandas as pd
 from bench.analysis.tables import cell, fmt, markdown_rows
 
 __all__ = ["CELL_COLUMNS", "VERDICT_COLUMNS", "grid_cells", "grid_markdown", "grid_verdict",
-           "period_label", "recommendation", "verdict_markdown", "verdict_table"]
+           "period_label", "recommendation", "summary", "verdict_markdown", "verdict_table"]
 
 #: The columns of a per-cell summary (the input of `verdict_table`).
 CELL_COLUMNS = ("family", "k", "period_s", "solver", "n", "meet_rate", "p50_s", "p999_s",
@@ -131,6 +131,29 @@ def recommendation(table: pd.DataFrame) -> list[str]:
     return lines
 
 
+def summary(table: pd.DataFrame) -> list[str]:
+    """One line per period: the solver ranked first in most (family, k) cells, then the
+    exceptions per family, e.g. '1 kHz: daqp for every family and k, except random m=6:
+    k = 16-32: osqp; k = 64: none'."""
+    firsts = pd.concat([table[table["rank"] == 1][_GROUP + ["solver"]],
+                        _unmet(table).assign(solver="none")], ignore_index=True)
+    lines = []
+    for period, g in firsts.groupby("period_s", sort=True):
+        default = g["solver"].value_counts().index[0]
+        g = g.assign(_order=_natural(g["family"]))
+        parts = []
+        for (_, family), f in g.groupby(["_order", "family"], sort=True):
+            f = f.sort_values("k")
+            ks = [int(k) for k in f["k"]]
+            runs = _runs(list(zip(ks, f["solver"].astype(str), strict=True)))
+            if any(name != default for _, name in runs):
+                parts.append(f"{family}: " + "; ".join(f"{_k_range(run, ks)}: {name}"
+                                                        for run, name in runs))
+        line = f"{period_label(period)}: {default} for every family and k"
+        lines.append(line + (", except " + " | ".join(parts) if parts else ""))
+    return lines
+
+
 def _us(value: float) -> str:
     return fmt(float(value) * 1e6) if value is not None and math.isfinite(value) else "—"
 
@@ -143,8 +166,8 @@ def _entry(row: pd.Series) -> str:
 
 
 def verdict_markdown(table: pd.DataFrame, periods: Sequence[float] | None = None) -> str:
-    """The verdict as Markdown of at most one screen: the recommendation lines (every
-    period), then a titled table, one row per (family, k, period) of `periods` (None: all),
+    """The verdict as Markdown of at most one screen: the recommendation (`summary`: one
+    line per period), then a titled table, one row per (family, k, period) of `periods` (None: all),
     with the first `SHOWN` solvers (p99.9 [interval], the meet rate and n) and the count of
     the other qualifying ones."""
     min_rate = table.attrs.get("min_rate", 0.999)
@@ -155,7 +178,7 @@ def verdict_markdown(table: pd.DataFrame, periods: Sequence[float] | None = None
                         family=table["family"].astype(str).map(cell))
     safe.attrs = {**table.attrs, "unmet": [(cell(str(f)), k, p) for f, k, p in
                                           table.attrs.get("unmet", [])]}
-    lines += [f"- {line}" for line in recommendation(safe)] or ["- no cell to judge"]
+    lines += [f"- {line}" for line in summary(safe)] or ["- no cell to judge"]
     rows = []
     unmet = _unmet(table).assign(rank=np.nan)
     allg = pd.concat([table[_GROUP + ["rank"]], unmet], ignore_index=True)
