@@ -91,13 +91,10 @@ def _read_chunked(path: Path) -> pd.DataFrame:
     typed (`_typed`) as it comes; a truncated or damaged gzip copy is one ValueError."""
     import zlib
 
-    chunks, first = [], 0
-    try:
+    chunks = []
+    try:  # each chunk's index goes on from the last one's: a row's index is its place
         with pd.read_csv(path, dtype=SCHEMA.read_dtypes, chunksize=CHUNK_ROWS) as reader:
-            for chunk in reader:
-                chunk.index += first
-                chunks.append(_typed(path, chunk))
-                first += len(chunk)
+            chunks.extend(_typed(path, chunk) for chunk in reader)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path} is not a readable CSV ({exc}).") from None
     except (EOFError, zlib.error, OSError) as exc:  # gzip: cut short, or not gzip at all

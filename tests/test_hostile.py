@@ -1,0 +1,395 @@
+"""A hostile user's inputs, third pass: each is one line `dualnet-bench <cmd>: error: ...`
+with exit 2, before any file is touched; never a traceback, a hang or a silent default.
+
+Dask traffic goes only to 127.0.0.1, to servers each test starts and stops itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gzip
+import http.server
+import json
+import socket
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from bench.analysis import results
+from bench.cli import main as cli
+from bench.cli import run as cli_run
+from bench.run import executor
+from bench.run import store
+
+GRID = ["--scenario", "random", "--k", "1", "--m", "4", "--solvers", "t-exact", "--presets",
+        "mid", "--modes", "cold", "--count", "3", "--repeats", "1", "--target-time-s", "0"]
+
+pytestmark = pytest.mark.usefixtures("small_grid")
+
+
+def main(argv: list[str], capsys) -> tuple[int, str]:
+    """Exit code and stderr of one CLI call (argparse's own exits included)."""
+    try:
+        code = cli.main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+def one_line(code: int, err: str, command: str) -> str:
+    lines = [line for line in err.strip().splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith(f"dualnet-bench {command}: error: "), err
+    return lines[0]
+
+
+@pytest.fixture
+def finished(tmp_path, capsys) -> tuple[Path, bytes]:
+    """A finished run's folder and its CSV's bytes."""
+    out = tmp_path / "out"
+    assert main(["run", *GRID, "--out", str(out)], capsys)[0] == 0
+    return out, (out / store.CSV_NAME).read_bytes()
+
+
+# --- the grid is checked before a forced run replaces anything ---------------------------------
+@pytest.mark.parametrize("extra, words", [
+    (["--m", "2"], "from 4 to 64"), (["--m", "65"], "from 4 to 64"),
+    (["--m", "4_6_7"], "3 joint counts for k = 1"),
+    (["--scenario", "singular", "--count", "1000"], "spans at most"),
+    (["--scenario", "real_random", "--m", "5"], "no arm of"),
+    (["--solvers", "t-exact,t-exact"], "more than once"),
+    (["--presets", "mid,mid"], "more than once"), (["--modes", "cold,cold"], "more than once"),
+    (["--scenario", "random,random"], "more than once"),
+], ids=lambda a: " ".join(a) if isinstance(a, list) else "")
+def test_a_forced_run_with_a_bad_grid_keeps_the_old_rows(finished, capsys, extra, words):
+    out, before = finished
+    code, err = main(["run", *GRID, *extra, "--force", "--out", str(out)], capsys)
+    assert words in one_line(code, err, "run")
+    assert (out / store.CSV_NAME).read_bytes() == before
+    assert sorted(p.name for p in out.iterdir()) == ["meta.json", "results.csv"]  # no .bak
+
+
+def test_a_forced_run_of_a_good_grid_replaces_the_rows(finished, capsys):
+    """Near miss of the refusals above: the same --force with a valid grid does replace."""
+    out, _ = finished
+    assert main(["run", *GRID, "--force", "--out", str(out)], capsys)[0] == 0
+    assert (out / "results.csv.bak").is_file()
+
+
+def _toml(tmp_path: Path, text: str) -> str:
+    path = tmp_path / "grid.toml"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize("text, words", [
+    ('[solver_options.osqp]\nbogus_option = 3\n', "unknown osqp option(s) bogus_option"),
+    ('[solver_options.nosuch]\nstep = 1\n', "nosuch"),
+    ('ks = [1, 8]\nms = [6, [4, 6, 7]]\n', "3 joint counts for k = 1"),
+    ("a = " + "[" * 100_000 + "]" * 100_000 + "\n", "nested too deeply"),
+])
+def test_a_bad_config_is_refused_before_the_folder_exists(tmp_path, capsys, text, words):
+    out = tmp_path / "out"
+    grid = GRID[:2] + GRID[6:]  # without --k and --m: the file's ks and ms
+    code, err = main(["run", *grid, "--config", _toml(tmp_path, text), "--out", str(out)],
+                     capsys)
+    assert words in one_line(code, err, "run")
+    assert not out.exists()
+
+
+def test_a_known_solver_option_is_accepted(tmp_path, capsys):
+    """Near miss of the option refusal: a real option of the solver runs."""
+    out = tmp_path / "out"
+    config = _toml(tmp_path, '[solver_options.osqp]\nmax_iter = 400\n')
+    grid = [*GRID[:7], "osqp", *GRID[8:]]
+    assert main(["run", *grid, "--config", config, "--out", str(out)], capsys)[0] == 0
+
+
+def test_an_endless_config_file_is_read_only_to_its_cap(tmp_path, capsys):
+    code, err = main(["run", *GRID, "--config", "/dev/zero", "--out", str(tmp_path / "o")],
+                     capsys)
+    assert "not a grid config" in one_line(code, err, "run")
+
+
+# --- Dask: loopback servers this test starts and stops ------------------------------------
+@contextlib.contextmanager
+def closed_port() -> Iterator[str]:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    yield f"tcp://127.0.0.1:{port}"
+
+
+@contextlib.contextmanager
+def silent_server() -> Iterator[str]:
+    """Accepts connections and never answers."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+    held: list[socket.socket] = []
+
+    def accept() -> None:
+        with contextlib.suppress(OSError):
+            while True:
+                held.append(server.accept()[0])
+
+    threading.Thread(target=accept, daemon=True).start()
+    try:
+        yield f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    finally:
+        server.close()
+        for conn in held:
+            conn.close()
+
+
+class _Quiet(http.server.SimpleHTTPRequestHandler):
+    def log_message(self, *args) -> None:
+        pass
+
+
+@contextlib.contextmanager
+def http_server() -> Iterator[str]:
+    server = http.server.HTTPServer(("127.0.0.1", 0), _Quiet)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        yield f"tcp://127.0.0.1:{server.server_address[1]}"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+@contextlib.contextmanager
+def scheduler(workers: int) -> Iterator[str]:
+    """A Dask scheduler on 127.0.0.1 with `workers` in-process workers."""
+    from distributed import LocalCluster
+
+    cluster = LocalCluster(n_workers=workers, processes=False, threads_per_worker=1,
+                           host="127.0.0.1", protocol="tcp", dashboard_address=None)
+    try:
+        yield cluster.scheduler_address
+    finally:
+        cluster.close()
+
+
+SERVERS = {"a closed port": (closed_port, "no Dask scheduler answers"),
+           "a server that never answers": (silent_server, "no Dask scheduler answers"),
+           "an HTTP server": (http_server, "no Dask scheduler answers"),
+           "a scheduler without workers": (lambda: scheduler(0), "has no worker after 1 s")}
+
+
+@pytest.mark.parametrize("command", [["run", *GRID], ["reproduce", "--quick"]],
+                         ids=["run", "reproduce"])
+@pytest.mark.parametrize("server", list(SERVERS))
+def test_a_scheduler_that_cannot_serve_is_one_line(tmp_path, capsys, server, command):
+    start, words = SERVERS[server]
+    out = tmp_path / "out"
+    with start() as address:
+        code, err = main([*command, "--scheduler", address, "--connect-timeout-s", "1",
+                          "--out", str(out)], capsys)
+    assert words in one_line(code, err, command[0])
+    assert not out.exists()
+
+
+def test_a_scheduler_with_a_worker_is_accepted():
+    """Near miss of the refusals above: a live scheduler with a worker answers."""
+    with scheduler(1) as address:
+        assert executor.scheduler_identity(address, 10.0)["workers"]
+
+
+@pytest.mark.parametrize("address, words", [
+    ("", "not HOST:PORT"), ("foo", "not HOST:PORT"), ("127.0.0.1:99999", "not HOST:PORT"),
+    ("xyz://127.0.0.1:1", "protocol 'xyz'"),
+])
+def test_a_malformed_scheduler_address_is_refused_without_traffic(tmp_path, capsys, address,
+                                                                  words, monkeypatch):
+    monkeypatch.setattr(socket, "create_connection", None)  # any traffic would crash
+    for command in (["run", *GRID], ["reproduce", "--quick"]):
+        code, err = main([*command, "--scheduler", address, "--out", str(tmp_path / "o")],
+                         capsys)
+        assert words in one_line(code, err, command[0])
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("command", [["run", *GRID], ["reproduce", "--quick"]],
+                         ids=["run", "reproduce"])
+@pytest.mark.parametrize("given, expected", [([], executor.CONNECT_TIMEOUT_S),
+                                             (["--connect-timeout-s", "7.5"], 7.5)])
+def test_the_connect_timeout_reaches_the_client(tmp_path, capsys, monkeypatch, command, given,
+                                                expected):
+    """The option's value, not a clock: what the scheduler check is handed."""
+    seen = []
+
+    def refuse(address: str, timeout_s: float) -> dict:
+        seen.append(timeout_s)
+        raise ValueError("stopped by the test.")
+
+    monkeypatch.setattr(executor, "scheduler_identity", refuse)
+    code, err = main([*command, "--scheduler", "tcp://127.0.0.1:1", *given, "--out",
+                      str(tmp_path / "o")], capsys)
+    assert "stopped by the test" in one_line(code, err, command[0])
+    assert seen == [expected]
+
+
+def test_workers_are_bounded_per_core(tmp_path, capsys):
+    bound = executor.max_workers()
+    assert executor.check_workers(bound) == bound  # near miss: the bound itself is allowed
+    with pytest.raises(ValueError, match="per core"):
+        executor.check_workers(bound + 1)
+    for command in (["run", *GRID, "--workers"], ["reproduce", "--quick", "--workers"]):
+        code, err = main([*command, "100000", "--out", str(tmp_path / "o")], capsys)
+        assert "per core" in one_line(code, err, command[0])
+    assert not (tmp_path / "o").exists()
+
+
+def test_reproduce_urdf_refuses_a_scheduler(tmp_path, capsys):
+    code, err = main(["reproduce", "--quick", "--urdf", "arm.urdf", "--frame", "tool",
+                      "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")], capsys)
+    assert "leave out --scheduler" in one_line(code, err, "reproduce")
+
+
+# --- files ----------------------------------------------------------------------------------
+def test_a_truncated_gzip_csv_is_one_line(finished, capsys):
+    out, before = finished
+    (out / store.CSV_NAME).unlink()
+    (out / "results.csv.gz").write_bytes(gzip.compress(before)[:200])
+    code, err = main(["report", str(out)], capsys)
+    assert "damaged or truncated gzip" in one_line(code, err, "report")
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda m: {**m, "machine": "a string"}, "machine must be an object"),
+    (lambda m: {**m, "config": [1, 2]}, "config must be an object"),
+    (lambda m: {**m, "status": 3}, "status must be text"),
+    (lambda m: {**m, "machine": {"libraries": [1]}}, "machine.libraries must be an object"),
+], ids=["machine", "config", "status", "libraries"])
+def test_a_meta_of_the_wrong_types_is_one_line(finished, capsys, edit, words):
+    out, _ = finished
+    meta = out / store.META_NAME
+    meta.write_text(json.dumps(edit(json.loads(meta.read_text()))))
+    code, err = main(["report", str(out)], capsys)
+    assert words in one_line(code, err, "report")
+
+
+def test_a_deep_or_huge_meta_is_one_line(finished, capsys, monkeypatch):
+    out, _ = finished
+    meta = out / store.META_NAME
+    meta.write_text("[" * 100_000 + "]" * 100_000)
+    assert "nested too deeply" in one_line(*main(["report", str(out)], capsys), "report")
+    monkeypatch.setattr(results, "MAX_META_BYTES", 1000)
+    meta.write_text(json.dumps({"pad": "x" * 2000}))
+    assert "over 0 MB" in one_line(*main(["report", str(out)], capsys), "report")
+
+
+def test_a_good_meta_reads_back_and_markup_is_inert(finished):
+    """Near miss of the refusals above; a tag in a meta string or a CSV cell is escaped."""
+    out, _ = finished
+    meta_path = out / store.META_NAME
+    meta = json.loads(meta_path.read_text())
+    meta["machine"]["cpu"] = "<script>alert(1)</script>"
+    meta_path.write_text(json.dumps(meta))
+    got = results.load_meta(out / store.CSV_NAME)
+    assert got["machine"]["cpu"] == "&lt;script&gt;alert(1)&lt;/script&gt;"
+    assert got["run_id"] == meta["run_id"]
+    text = (out / store.CSV_NAME).read_text().replace(",t-exact,", ",<i>t</i>,")
+    (out / store.CSV_NAME).write_text(text)
+    assert set(results.load_results(out / store.CSV_NAME)["solver"]) == {"&lt;i&gt;t&lt;/i&gt;"}
+
+
+def test_the_csv_is_read_in_chunks_with_the_right_lines(finished, monkeypatch):
+    """A cell error in the second chunk names its line in the whole file."""
+    out, _ = finished
+    monkeypatch.setattr(results, "CHUNK_ROWS", 2)
+    whole = results.load_results(out / store.CSV_NAME)
+    assert len(whole) == 3 and whole["runtime"].dtype.kind == "f"
+    lines = (out / store.CSV_NAME).read_text().splitlines()
+    header = lines[0].split(",")
+    cells = lines[3].split(",")
+    cells[header.index("iterations")] = "many"
+    lines[3] = ",".join(cells)
+    (out / store.CSV_NAME).write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match="line 4: column iterations holds 'many'"):
+        results.load_results(out / store.CSV_NAME)
+
+
+def test_an_unfinished_run_is_named_in_the_report_warnings():
+    assert results.incomplete_warnings({"status": "finished"}) == []
+    assert results.incomplete_warnings({}) == []
+    warning, = results.incomplete_warnings({"status": "running"})
+    assert "did not finish" in warning and "--resume" in warning
+
+
+def test_a_symlinked_report_is_refused_and_its_target_untouched(finished, capsys, tmp_path):
+    out, _ = finished
+    target = tmp_path / "elsewhere.md"
+    target.write_text("keep me")
+    (out / "report.md").symlink_to(target)
+    code, err = main(["report", str(out)], capsys)
+    assert "is a symlink" in one_line(code, err, "report")
+    assert target.read_text() == "keep me"
+
+
+# --- precision, export ------------------------------------------------------------------------
+@pytest.mark.parametrize("extra, words", [(["--count", "1000000000"], "at most 100"),
+                                          (["--k", "1,100000"], "at most 1024")])
+def test_precision_counts_are_bounded(tmp_path, capsys, extra, words):
+    out = tmp_path / "out"
+    code, err = main(["precision", *extra, "--out", str(out)], capsys)
+    assert words in one_line(code, err, "precision")
+    assert not out.exists()
+
+
+def test_the_precision_hint_names_a_command_that_works(finished, tmp_path):
+    out, _ = finished
+    assert cli_run._precision_hint(str(out)) == f"`dualnet-bench report {out}` draws it"
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    hint = cli_run._precision_hint(str(alone))
+    assert f"dualnet-bench run --quick --out {alone}" in hint
+
+
+@pytest.mark.parametrize("module", ["import", "class", "random"])
+def test_an_unimportable_module_name_is_refused(tmp_path, capsys, module):
+    out = tmp_path / "out"
+    code, err = main(["export", "--set", "agreement", "--module", module, "--out", str(out)],
+                     capsys)
+    assert "could not be imported" in one_line(code, err, "export")
+    assert not out.exists()
+
+
+def test_without_pyarrow_the_export_writes_nothing(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "pyarrow" else real(name, *a))
+    out = tmp_path / "out"
+    code, err = main(["export", "--set", "agreement", "--out", str(out)], capsys)
+    assert "needs pyarrow" in one_line(code, err, "export")
+    assert not out.exists()
+
+
+# --- argparse -----------------------------------------------------------------------------
+@pytest.mark.parametrize("argv, command", [
+    (["run", "--k", "x"], "run"), (["run", "--bogus"], "run"), (["report", "a", "b"], "report"),
+    (["run", "--modes"], "run"), (["precision", "--count", "0"], "precision"),
+])
+def test_argparse_errors_are_one_line_with_a_pointer_to_help(capsys, argv, command):
+    code, err = main(argv, capsys)
+    line = one_line(code, err, command)
+    assert line.endswith(f"(see `dualnet-bench {command} --help`)")
+    assert "usage:" not in err
+
+
+def test_an_unknown_command_is_one_line(capsys):
+    code, err = main(["bogus"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "invalid choice" in err
+
+
+# --- the ETA --------------------------------------------------------------------------------
+def test_the_eta_says_it_is_an_estimate_from_the_mean_job_time():
+    from tqdm import tqdm
+
+    line = tqdm.format_meter(2, 4, 10.0, bar_format=cli_run.ETA_FORMAT, unit="job")
+    assert "2/4 jobs" in line and "estimated 00:10 left" in line  # (4 - 2) x 10 s / 2
