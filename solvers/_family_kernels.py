@@ -129,16 +129,6 @@ def _dot(a, b):
 
 
 @njit(cache=True)
-def _matvec(K, r, out):
-    n = K.shape[0]
-    for a in range(n):
-        acc = 0.0
-        for b in range(n):
-            acc += K[a, b] * r[b]
-        out[a] = acc
-
-
-@njit(cache=True)
 def _late(it, deadline, ts):
     """Past the deadline, looked at every CHUNK steps only."""
     return deadline < math.inf and it % CHUNK == CHUNK - 1 and now(ts) > deadline
@@ -165,9 +155,8 @@ def accel(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, t
         if worst <= tol and abs(_dot(y, r)) <= gap_tol:
             code = OPTIMAL
             break
-        _matvec(K, r, d)
         for a in range(n):
-            d[a] *= step
+            d[a] = step * _dot(K[a], r)
         if _farkas(J, v, lo, hi, r, d, it, CERT_EVERY):
             code = INFEASIBLE
             break
@@ -293,8 +282,8 @@ def lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
     n, m = J.shape
     simple, relax = P[SIMPLE] != 0.0, P[RELAX]
     u = -lam
-    ex, eu, dx, du = np.empty(m), np.empty(n), np.empty(m), np.empty(n)
-    scratch, r = np.empty(m), np.empty(n)
+    ex, eu, dx, du, r = np.empty(m), np.empty(n), np.empty(m), np.empty(n), np.empty(n)
+    scratch = np.empty(m)
     if simple and step <= 0.0:  # Euler's stability on the interior: h < min(2, 1 / L)
         G, _ = gram(J, 0.0)
         step = SIMPLE_STEP / max(np.linalg.eigvalsh(G)[-1], 1.0)
@@ -314,10 +303,12 @@ def lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
                 s -= J[a, j] * x[j]
             eu[a] = s
             lam[a] = -u[a]
-        if _kkt(J, v, lo, hi, scratch, lam, mu, tol, gap_tol):
+        # and its dual output g(-J^T lambda) must meet the rule of eq. (14)'s network too
+        if _kkt(J, v, lo, hi, scratch, lam, mu, tol, gap_tol) and \
+                field(J, v, lo, hi, lam, dx, r) <= tol and abs(_dot(lam, r)) <= gap_tol:
             code = OPTIMAL
             break
-        if _dual_farkas(J, v, lo, hi, lam, scratch, r, it):
+        if _dual_farkas(J, v, lo, hi, lam, dx, r, it):
             code = INFEASIBLE
             break
         if it >= max_iter:

@@ -226,6 +226,7 @@ def factory(cls: type[FamilyNet]):
     """The registry's factory for a family class (`solvers.make(name, preset, **options)`)."""
     def make(preset: str | Tolerance = "mid", **options: Any) -> FamilyNet:
         return cls(preset, **options)
+    make.solver_class = cls  # solvers.info reads the traits
     return make
 
 

@@ -16,9 +16,11 @@ with step h gamma given (option step), or, for the full form, He's projection-co
 relax |e|^2 / |(I + H^T) e|^2 (the largest for which the distance to every solution shrinks,
 times relax in (0, 2)); the simplified form's default is 0.95 / max(|J_i|_2^2, 1), inside
 Euler's stability bound min(2, 1 / |J_i|_2^2) on its interior linearisation (eigenvalues
--1 and the roots of s^2 + s + sigma^2 = 0, sigma a singular value of J_i). It stops on the
-preset's test of (x, lambda, mu) (`solvers._family_kernels`), a Farkas certificate, its cap
-or the time limit; warm starts begin from the last answer (x, lambda, mu).
+-1 and the roots of s^2 + s + sigma^2 = 0, sigma a singular value of J_i). It stops when
+(x, lambda, mu) passes the preset's test (`solvers._family_kernels`) and its dual output
+g(-J_i^T lambda) the stopping rule of `solvers.dualnet` (without it, a QP infeasible by less
+than the tolerance could be claimed solved), on a Farkas certificate, its cap or the time
+limit; warm starts begin from the last answer (x, lambda, mu).
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ class LviPdnn(FamilyNet):
     method: ClassVar[int] = fk.LVI
     dual: ClassVar[bool] = False
     simplified: ClassVar[bool] = False
+    #: a linear rate: 1e4-2e5 steps on the stiff grid cells (singular, pandas_tray)
+    slow_subset: ClassVar[int | None] = 5
     _OWN: ClassVar[tuple[str, ...]] = ("step", "relax", "simplified")
 
     def _parse(self, opts: dict[str, Any]) -> None:

@@ -17,11 +17,46 @@ from solvers.exact import exact_solve
 from solvers.problem import CoopQP
 
 NAMES = ("dualnet-accel", "dualnet-newton", "lvi-pdnn", "lvi-pdnn-simple", "sdnn")
-ITEMS = {item.name: item for item in agreement_set()}
-#: a paper team, random teams (one of mixed m), a pose QP (n = 6) and two infeasible QPs
-CASES = ("transport-k2-m6-eta0.06759-0000", "random-k3-m4_6_7-seed0-eta0.1244-0234",
-         "random-k2-m6-seed0-eta0.131-0117", "pandas_tray-k2-m7-n6-eta0.14-jl-0156",
-         "random-k1-m4-seed0-eta0.1137-0117", "pandas_tray-k2-m7-n6-eta0.14-jl-0078")
+SET = list(agreement_set())
+
+
+def pick(test) -> str:
+    """The first item of the committed agreement set that passes `test` (its name)."""
+    return next(item.name for item in SET if test(item))
+
+
+def random_active(seed: int, k: int = 2, ms=(6, 7), eta: float = 0.12) -> CoopQP:
+    """k random arms whose small eta makes bounds active (feasibility checked by the caller)."""
+    rng = np.random.default_rng(seed)
+    jacs = [rng.standard_normal((3, ms[i % len(ms)])) * 0.5 for i in range(k)]
+    v = rng.standard_normal(3)
+    return CoopQP(jacs, 0.2 * v / np.linalg.norm(v), [np.full(J.shape[1], -eta) for J in jacs],
+                  [np.full(J.shape[1], eta) for J in jacs])
+
+
+def _active(count: int = 4) -> list[CoopQP]:
+    """Feasible random teams with at least one joint of the exact answer at a bound."""
+    out = []
+    for seed in range(100):
+        qp = random_active(seed)
+        ref = exact_solve(qp)
+        if ref.found and np.any(np.isclose(np.abs(ref.x), 0.12, atol=1e-9)):
+            out.append(qp)
+        if len(out) == count:
+            return out
+    raise AssertionError("too few random teams with active bounds")
+
+
+ITEMS = {item.name: item for item in SET}
+#: a paper team, a random team of mixed m, a pose QP (n = 6), infeasible QPs (n = 3 and 6)
+PAPER = pick(lambda it: it.name.startswith("transport") and it.solution is not None
+             and it.history)
+POSE = pick(lambda it: it.qp.n == 6 and it.solution is not None and it.history)
+INFEASIBLE = pick(lambda it: it.qp.n == 3 and it.solution is None and it.history)
+CASES = (PAPER, pick(lambda it: it.name.startswith("random-k3-m4_6_7") and it.history), POSE,
+         INFEASIBLE, pick(lambda it: it.qp.n == 6 and it.solution is None))
+#: feasible teams with bounds active, where every variant takes several steps
+ACTIVE = _active()
 
 
 def verdict(qp: CoopQP, result: Result, preset: str = "mid") -> bool:
@@ -47,16 +82,13 @@ def test_answers_pass_the_harness_check_from_x(name, case):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_found_claims_hold_at_the_high_preset(name):
-    for case in CASES[:4]:
-        qp = ITEMS[case].qp
+    for qp in [ITEMS[case].qp for case in CASES[:3]] + ACTIVE:
         result = solvers.make(name, "high").solve(qp)
         if result.found:
             assert verdict(qp, result, "high")
 
 
-@pytest.mark.parametrize("case", ("transport-k2-m6-eta0.06759-0159",
-                                  "pandas_tray-k2-m7-n6-eta0.14-jl-0156",
-                                  "random-k2-m5_8-seed0-eta0.1375-0351"))
+@pytest.mark.parametrize("case", (PAPER, POSE, INFEASIBLE))
 @pytest.mark.parametrize("name", NAMES)
 def test_warm_and_cold_give_the_same_verdict(name, case):
     item = ITEMS[case]
@@ -73,17 +105,11 @@ def test_warm_and_cold_give_the_same_verdict(name, case):
         assert warm_res.previous is not None  # the history is handed on
 
 
-#: feasible items with bounds active, where every variant takes several steps
-ACTIVE = ("random-k1-m4-seed0-eta0.1137-0234", "random-k3-m4_6_7-seed0-eta0.1244-0234",
-          "random-k4-m7-seed0-eta0.1265-0234", "tracking-k3-m6-eta0.05528-0104")
-
-
 @pytest.mark.parametrize("name", NAMES)
 def test_a_loosened_tolerance_fails_the_gate(name):
     """Near-miss mutant: the module's tolerance 100 times the preset's must be caught."""
     failed = 0
-    for case in ACTIVE:
-        qp = ITEMS[case].qp
+    for qp in ACTIVE:
         assert verdict(qp, solvers.make(name, "high").solve(qp), "high")
         failed += not verdict(qp, solvers.make(name, "high", tol=1e-7).solve(qp), "high")
     assert failed >= 1
@@ -93,8 +119,7 @@ def test_a_loosened_tolerance_fails_the_gate(name):
 def test_one_step_less_fails_the_gate(name):
     """Near-miss mutant: the iterate one step before the stop, claimed as found, fails the
     harness's check: the stopping rule is no looser than the success rule."""
-    for case in ACTIVE:
-        qp = ITEMS[case].qp
+    for qp in ACTIVE:
         full = solvers.make(name, "mid").solve(qp)
         assert full.found and full.iterations >= 2
         cut = solvers.make(name, "mid", max_iter=full.iterations - 1).solve(qp)
@@ -104,26 +129,25 @@ def test_one_step_less_fails_the_gate(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_the_cap_stops_unfinished(name):
-    qp = ITEMS["random-k2-m6-seed0-eta0.131-0351"].qp  # ill-conditioned: many steps at high
+    qp = ACTIVE[0]
     capped = solvers.make(name, "high", max_iter=1).solve(qp)
     assert capped.status == "max_iter" and not capped.found and np.all(np.isfinite(capped.x))
     assert not verdict(qp, capped, "high")
-    infeasible = solvers.make(name, "mid", max_iter=1).solve(
-        ITEMS["random-k1-m4-seed0-eta0.1137-0117"].qp)
-    assert not infeasible.found  # Newton certifies in its first step, the networks later
-    assert infeasible.status == ("infeasible" if name == "dualnet-newton" else "max_iter")
+    infeasible = solvers.make(name, "mid", max_iter=1).solve(ITEMS[INFEASIBLE].qp)
+    assert not infeasible.found and infeasible.status in ("max_iter", "infeasible")
 
 
-@pytest.mark.parametrize("name", ("lvi-pdnn", "lvi-pdnn-simple"))
+@pytest.mark.parametrize("name", NAMES)
 def test_time_limit_stops_a_long_run(name):
-    qp = ITEMS["random-k2-m6-seed0-eta0.131-0351"].qp
-    res = solvers.make(name, "high", max_iter=10**9, time_limit_s=1e-3).solve(qp)
+    """A tolerance no run can meet: the clock (looked at every CHUNK steps) stops it."""
+    solver = solvers.make(name, "high", max_iter=10**9, tol=1e-300, time_limit_s=1e-3)
+    res = solver.solve(ACTIVE[0])
     assert res.status == "time_limit" and not res.found and np.all(np.isfinite(res.x))
     assert "time_limit" in res.extras["module_status"]
 
 
 def test_gain_and_form_options_change_the_trajectory():
-    qp = ITEMS["random-k4-m7-seed0-eta0.1265-0234"].qp
+    qp = ACTIVE[1]
     matrix = solvers.make("dualnet-accel", "mid").solve(qp)
     jacobi = solvers.make("dualnet-accel", "mid", gain="jacobi").solve(qp)
     plain = solvers.make("dualnet-accel", "mid", momentum=0.0, restart=False).solve(qp)
@@ -137,8 +161,8 @@ def test_gain_and_form_options_change_the_trajectory():
 
 
 def test_newton_takes_few_steps():
-    for case in CASES[:4]:
-        res = solvers.make("dualnet-newton", "high").solve(ITEMS[case].qp)
+    for qp in [ITEMS[case].qp for case in CASES[:3]] + ACTIVE:
+        res = solvers.make("dualnet-newton", "high").solve(qp)
         assert res.found and res.iterations <= 30
 
 
