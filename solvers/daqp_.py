@@ -74,6 +74,7 @@ class DAQPSolver(Solver):
     """DAQP with one Model per problem shape, updated in place."""
 
     name = "daqp"
+    dense = True
     tolerance_names = {"primal_tol": ABS, "dual_tol": ABS}
     distributions = ("daqp",)
 

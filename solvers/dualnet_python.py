@@ -37,6 +37,7 @@ class DualNetNumpy(DualNet):
     """Forward Euler in numpy, module by module: the readable reference of the team kernel."""
 
     name: ClassVar[str] = "dualnet-numpy"
+    slow_subset: ClassVar[int | None] = 2
     realtime: ClassVar[bool] = False
     _CHUNK: ClassVar[int] = kernels.CERT_EVERY * 32  # ~10 ms of numpy steps
     convert = Solver.convert  # run returns the Outcome itself
@@ -108,6 +109,7 @@ class DualNetODE(DualNetNumpy):
     """
 
     name: ClassVar[str] = "dualnet-ode"
+    slow_subset: ClassVar[int | None] = 2
     _OPTIONS: ClassVar[tuple[str, ...]] = DualNet._OPTIONS + ("method", "rtol")
     _METHODS: ClassVar[tuple[str, ...]] = ("LSODA", "BDF", "Radau")
 

@@ -331,6 +331,7 @@ class ExactSolver(Solver):
     Warm: each module's Newton starts from the extrapolated lambda_i of the last two answers."""
 
     name = "exact"
+    reference = True
     distributions = ("scipy", "numpy")
 
     def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:

@@ -92,6 +92,7 @@ class ProxSuiteSolver(Solver):
     """Dense ProxQP (proximal augmented Lagrangian), one workspace per shape."""
 
     name = "proxsuite"
+    dense = True
     tolerance_names = {"eps_abs": ABS, "eps_rel": REL, "check_duality_gap": True,
                        "eps_duality_gap_abs": ABS, "eps_duality_gap_rel": REL}
     distributions = ("proxsuite",)
@@ -162,6 +163,7 @@ class ProxSuiteModulesSolver(ProxSuiteSolver):
     """One ProxQP per arm (Remark 2); extras carry each module's time and the slowest."""
 
     name = "proxsuite-modules"
+    dense = False  # one small dense QP per arm
 
     def prepare(self, qp: CoopQP, start: WarmStart) -> tuple:
         n, team = qp.n, self._workspace(qp.shape)

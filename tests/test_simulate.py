@@ -340,14 +340,14 @@ pytestmark_linux = pytest.mark.skipif(not sys.platform.startswith("linux"),
 
 POOL_SCRIPT = """
 import multiprocessing, os, sys, time
-from bench.paper.reproduce import _die_with_parent
+from bench.measure.isolate import die_with_parent
 
 def nap(_):
     time.sleep(120)
 
 if __name__ == "__main__":
     guarded = sys.argv[1] == "guarded"
-    pool = multiprocessing.Pool(2, initializer=_die_with_parent if guarded else None,
+    pool = multiprocessing.Pool(2, initializer=die_with_parent if guarded else None,
                                 initargs=(os.getpid(),) if guarded else ())
     pool.map_async(nap, range(2))
     time.sleep(120)

@@ -90,7 +90,7 @@ def warm_starts(name: str) -> bool | None:
     import solvers
 
     try:
-        return bool(solvers.make(name, "low").warm_starts)
+        return bool(solvers.info(name).warm_starts)
     except Exception:  # a solver unavailable here: the mark is unknown, not a failure
         return None
 

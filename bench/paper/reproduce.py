@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from bench.run.executor import die_with_parent, sigterm_as_interrupt
-from bench.scenarios.registry import make_scenario
-from bench.paper.simulate import CONTINUOUS, SimRecord, simulate_network, simulate_sampled
 from bench.analysis.tables import fmt, markdown_rows
+from bench.paper.simulate import CONTINUOUS, SimRecord, simulate_network, simulate_sampled
+from bench.paper.workers import run_each
+from bench.scenarios.registry import make_scenario
 
 TASKS = ("transport", "tracking")
 SECTION = {"transport": "5.1", "tracking": "5.2"}
@@ -107,13 +107,6 @@ def _scenario(task: str):
     return make_scenario(task)
 
 
-def realtime(name: str) -> bool:
-    """Whether solver `name` runs the paper's full tasks at 1 ms: its class's `realtime`."""
-    from solvers import make
-
-    return bool(type(make(name)).realtime)
-
-
 def execute(run: Run) -> SimRecord:
     """Simulate one Run (also in a worker process)."""
     sc = _scenario(run.task)
@@ -128,11 +121,11 @@ def plan(solvers: Sequence[str], periods: Sequence[float] = PERIODS_S,
          quick: bool = False) -> Plan:
     """The Runs of the table (continuous network without and with feedback, every solver at
     every period, both tasks) and of the eps sweep (continuous network at each eps)."""
-    from solvers import check_names
+    from solvers import check_names, info
 
     check_names(solvers)
     short = QUICK_HORIZON_S if quick else None
-    full_at_fast = {name: quick or realtime(name) for name in solvers}
+    full_at_fast = {name: quick or info(name).realtime for name in solvers}
     table: list[Run] = []
     for task in TASKS:
         eps = float(_scenario(task).eps)
@@ -282,46 +275,12 @@ def sweep_markdown(df: pd.DataFrame) -> str:
 
 # --- running the Runs ------------------------------------------------------------------------
 
-#: A worker initializer for any process pool: the worker dies with its parent.
-_die_with_parent = die_with_parent
-
-
-#: SIGTERM as Ctrl-C while a pool or cluster runs (bench.run.executor.sigterm_as_interrupt).
-_sigterm_as_interrupt = sigterm_as_interrupt
-
-
 def run_all(runs: Sequence[Run], jobs: int = 1,
             progress: Callable[[Run], None] | None = None,
             scheduler: str | None = None) -> Iterator[tuple[Run, SimRecord]]:
-    """(run, record) for every Run as each finishes: on a Dask cluster (bench.run.executor.Dask:
-    `jobs` single-threaded worker processes on this machine, or the cluster whose scheduler is
-    at `scheduler`), in this process for jobs = 1 without a scheduler. Ctrl-C or SIGTERM ends
-    the cluster; its workers also die with this process."""
-    if isinstance(jobs, bool) or not (isinstance(jobs, int) and jobs >= 1):
-        raise ValueError(f"jobs must be a positive number of worker processes, got {jobs!r}.")
-    if scheduler is None and (jobs == 1 or len(runs) <= 1):
-        return _in_process(runs, progress)
-    return _on_dask(runs, min(jobs, len(runs)), scheduler, progress)
-
-
-def _in_process(runs: Sequence[Run], progress: Callable[[Run], None] | None
-                ) -> Iterator[tuple[Run, SimRecord]]:
-    for run in runs:
-        rec = execute(run)
-        if progress:
-            progress(run)
-        yield run, rec
-
-
-def _on_dask(runs: Sequence[Run], jobs: int, scheduler: str | None,
-             progress: Callable[[Run], None] | None) -> Iterator[tuple[Run, SimRecord]]:
-    from bench.run.executor import Dask
-
-    with _sigterm_as_interrupt(), contextlib.closing(Dask(jobs, scheduler)) as cluster:
-        for run, rec in cluster.imap_unordered(execute, runs):
-            if progress:
-                progress(run)
-            yield run, rec
+    """(run, record) for every Run as each finishes (bench.paper.workers.run_each: `jobs`
+    Dask worker processes, or this process for jobs = 1 without a scheduler)."""
+    return run_each(execute, runs, jobs, scheduler, progress)
 
 
 # --- the whole reproduction ------------------------------------------------------------------

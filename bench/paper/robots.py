@@ -8,9 +8,8 @@ laps open loop. `STATED` holds the bounds we claim; each row says whether it mee
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,8 +17,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from bench.paper.simulate import CONTINUOUS, SimRecord, simulate_network, simulate_sampled
 from bench.analysis.tables import fmt, markdown_rows
+from bench.paper.simulate import CONTINUOUS, SimRecord, simulate_network, simulate_sampled
+from bench.paper.workers import run_each
 
 ROBOT_TASKS = ("pandas_tray", "ur5_trio", "baxter_box", "real_random")
 ROBOT_PERIOD_S = 1e-2
@@ -56,14 +56,13 @@ def plan(solvers: Sequence[str], quick: bool = False, tasks: Sequence[str] = ROB
          urdf: tuple[str, str] | None = None) -> tuple[RobotRun, ...]:
     """The network and every solver on every task (the URDF team alone when urdf is given):
     a lap each, the first SHORT_HORIZON_S for a solver that is not `realtime`."""
-    from bench.paper.reproduce import realtime
-    from solvers import check_names
+    from solvers import check_names, info
 
     check_names(solvers)
     if urdf is not None:
         from bench.scenarios.robots import URDF_SCENARIO
         tasks = (URDF_SCENARIO,)
-    horizon = {name: QUICK_HORIZON_S if quick else None if name is None or realtime(name)
+    horizon = {name: QUICK_HORIZON_S if quick else None if name is None or info(name).realtime
                else SHORT_HORIZON_S for name in (None, *solvers)}
     return tuple(RobotRun(task, name, horizon[name], urdf)
                  for task in tasks for name in (None, *solvers))
@@ -134,29 +133,16 @@ def markdown(df: pd.DataFrame) -> str:
     return markdown_rows(header, body) + "\n" + note
 
 
-def _in_pool(runs: Sequence[RobotRun], jobs: int) -> Iterator[tuple[RobotRun, SimRecord]]:
-    from bench.paper.reproduce import _die_with_parent, _sigterm_as_interrupt
-
-    if jobs == 1 or len(runs) <= 1:
-        yield from ((run, execute(run)) for run in runs)
-        return
-    with _sigterm_as_interrupt(), multiprocessing.Pool(
-            min(jobs, len(runs)), initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
-        yield from zip(runs, pool.imap(execute, runs), strict=True)
-        pool.close()  # the workers end on their own, not by the exit's SIGTERM
-        pool.join()
-
-
 def reproduce_robots(out: str | os.PathLike, solvers: Sequence[str], quick: bool = False,
                      jobs: int = 1, progress: Callable[[RobotRun], None] | None = None,
-                     urdf: tuple[str, str] | None = None) -> list[Path]:
-    """Run the plan; write robots.csv and robots.md under `out` (returned in that order)."""
-    rows = []
-    for run, rec in _in_pool(plan(solvers, quick, urdf=urdf), jobs):
-        rows.append(summarize(run, rec))
-        if progress:
-            progress(run)
-    df = pd.DataFrame(rows)
+                     urdf: tuple[str, str] | None = None,
+                     scheduler: str | None = None) -> list[Path]:
+    """Run the plan (bench.paper.workers.run_each: `jobs` Dask worker processes, or this
+    process); write robots.csv and robots.md under `out` (returned in that order), the rows in
+    the plan's order."""
+    runs = plan(solvers, quick, urdf=urdf)
+    done = dict(run_each(execute, runs, jobs, scheduler, progress))
+    df = pd.DataFrame([summarize(run, done[run]) for run in runs])
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "robots.csv", out / "robots.md"]
