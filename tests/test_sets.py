@@ -191,3 +191,48 @@ def test_the_grid_holds_at_least_20_certified_infeasible_problems(grid_sets):
     assert all(margin.feasibility_margin(it.qp) < 0 for it in bad)
     assert len({it.name for _, ps in grid_sets for it in ps}) == sum(len(ps) for _, ps in
                                                                       grid_sets)
+
+
+# --- conditioning sets and their analysis -----------------------------------------------------
+def test_a_conditioning_set_hits_its_sigma_targets_with_certified_answers():
+    from bench.problems import conditioning
+    from bench.world.robots import load_robot
+
+    ps = cache.generate(cache.SetRecipe("conditioning", 1, None, 0, 1, 0.0, "paper",
+                                        robot="panda"))
+    arm = load_robot("panda")
+    families = {it.name.split("-")[5] for it in ps}
+    assert families == {"free", "bound4"} and ps.meta["stress"] is True
+    for it in ps:
+        drop = None if "-free-" in it.name else conditioning.BOUND_JOINT
+        sigma = conditioning.sigma_n(arm, it.configurations[0], drop)
+        assert min(abs(np.log(sigma / s)) for s in conditioning.SIGMAS) < 1e-6, it.name
+        assert int(it.active().sum()) == (drop is not None)
+        x = it.solution
+        assert np.abs(it.qp.jacobians[0] @ x - it.qp.targets[0]).max() < 1e-8
+        assert it.qp.bound_violation(x) <= 1e-12
+    kappas = [it.kappa_free for it in ps if "-free-" in it.name]
+    assert kappas == sorted(kappas, reverse=True) and kappas[0] > 1e8 > kappas[-1]
+
+
+def _cond_frame(rates: dict[float, tuple[int, int]]):
+    import pandas as pd
+
+    rows = []
+    for kappa, (ok, n) in rates.items():
+        rows += [{"problem": f"conditioning-k1-m7-n6-panda-free-{len(rows):04d}",
+                  "scenario": "conditioning", "solver": "s", "kappa_free": kappa * 2,
+                  "margin": 0.3, "success": j < ok, "iterations": 10} for j in range(n)]
+    return pd.DataFrame(rows)
+
+
+def test_the_kappa_where_success_drops_below_90_percent():
+    from bench.analysis import conditioning as analysis
+
+    exact = analysis.conditioning_rows(_cond_frame({1e2: (10, 10), 1e4: (9, 10), 1e6: (0, 4)}))
+    assert analysis.drop_kappa(exact)["drops_below_90pct_at_kappa"].iloc[0] == 1e6
+    near = analysis.conditioning_rows(_cond_frame({1e2: (10, 10), 1e4: (8, 9), 1e6: (0, 4)}))
+    assert analysis.drop_kappa(near)["drops_below_90pct_at_kappa"].iloc[0] == 1e4
+    table = analysis.success_by_margin_kappa(_cond_frame({1e2: (1, 2)}))
+    assert table[["margin_bin", "kappa_bin", "n", "success"]].values.tolist() == \
+        [[">=20%", 100.0, 2, 0.5]]

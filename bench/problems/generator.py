@@ -113,6 +113,8 @@ class ProblemSet:
             "active_share": n_active / len(self.items) if self.items else 0.0,
             "active_joint_share": float(joints.mean()) if joints.size else 0.0,
             "infeasible": len(self.items) - len(feasible),
+            "margin_min": min((it.margin for it in feasible), default=np.nan),
+            "kappa_free_max": max((it.kappa_free for it in feasible), default=np.nan),
         }
 
     # --- files -------------------------------------------------------------------------------
