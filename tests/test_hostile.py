@@ -393,3 +393,24 @@ def test_the_eta_says_it_is_an_estimate_from_the_mean_job_time():
 
     line = tqdm.format_meter(2, 4, 10.0, bar_format=cli_run.ETA_FORMAT, unit="job")
     assert "2/4 jobs" in line and "estimated 00:10 left" in line  # (4 - 2) x 10 s / 2
+
+
+# --- a user's own robot -------------------------------------------------------------------
+@pytest.mark.parametrize("starts", ["nominal only", "all"])
+def test_the_shipped_pandas_own_urdf_is_placed_where_it_reaches(capsys, monkeypatch, starts):
+    """The Panda's URDF (zero pose outside its joint limits) reaches the task from the middle
+    of its limits; with only the nominal start (the near miss) it is out of reach."""
+    from bench.scenarios import robots as scenario_robots
+    from bench.world import models
+
+    if starts == "nominal only":
+        monkeypatch.setattr(scenario_robots, "_starts", lambda arm, q_start: [q_start])
+    scenario_robots._start.cache_clear()
+    spec = models.spec("panda")
+    code, err = main(["problems", "--urdf", str(models.robots_dir() / spec.urdf), "--frame",
+                      spec.frame, "--count", "2"], capsys)
+    scenario_robots._start.cache_clear()
+    if starts == "all":
+        assert code == 0, err
+    else:
+        assert "out of reach of" in one_line(code, err, "problems")
