@@ -113,8 +113,8 @@ class ProblemSet:
             "active_share": n_active / len(self.items) if self.items else 0.0,
             "active_joint_share": float(joints.mean()) if joints.size else 0.0,
             "infeasible": len(self.items) - len(feasible),
-            "margin_min": min((it.margin for it in feasible), default=np.nan),
-            "kappa_free_max": max((it.kappa_free for it in feasible), default=np.nan),
+            "margin_min": _extreme(min, [it.margin for it in feasible]),
+            "kappa_free_max": _extreme(max, [it.kappa_free for it in feasible]),
         }
 
     # --- files -------------------------------------------------------------------------------
@@ -175,6 +175,12 @@ class ProblemSet:
         except (KeyError, ValueError, IndexError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path} has schema {schema!r} but inconsistent contents: "
                              f"{exc}") from None
+
+
+def _extreme(pick, values: list[float]) -> float | None:
+    """min or max of the measured (non-NaN) values; None where none was measured."""
+    measured = [v for v in values if not np.isnan(v)]
+    return float(pick(measured)) if measured else None
 
 
 def _concat(parts) -> np.ndarray:
