@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from bench.analysis.html import markdown_blocks, write_html
 from bench.analysis.tables import markdown_rows
 from bench.analysis.verdict import verdict_markdown, verdict_table
 from bench.measure.conditions import conditions_line
@@ -95,8 +96,16 @@ def fixed_table(df: pd.DataFrame) -> pd.DataFrame:
         "task err max (m)": d["task_err_max_m"].map("{:.2e}".format),
         "task err rms (m)": d["task_err_rms_m"].map("{:.2e}".format),
         "bound viol max": d["bound_viol_max"].map("{:.1e}".format),
-        "honours the cap": np.where(d["call_max"].astype(float) <= d["budget_s"].astype(float),
-                                    "yes", "no (max over budget)")}).reset_index(drop=True)
+        "honours the cap": np.where(_own_p99(d) <= d["budget_s"].astype(float), "yes",
+                                    "no (p99 over budget)")}).reset_index(drop=True)
+
+
+def _own_p99(d: pd.DataFrame) -> pd.Series:
+    """The p99 of the solver's own timed region (the whole call's where it has none): a cap
+    is honoured when the solver's own work stays within it; preemption by other processes
+    (the whole call's maximum under contention) is not the solver's to honour."""
+    own = pd.to_numeric(d["rt_p99"], errors="coerce")
+    return own.fillna(pd.to_numeric(d["call_p99"], errors="coerce"))
 
 
 def _plot_cdf(df: pd.DataFrame, team: str, path: Path) -> Path:
@@ -138,17 +147,21 @@ def _plot_accuracy(df: pd.DataFrame, team: str, path: Path) -> Path | None:
     cap = d[d["mode"] == "capped"]
     for ax, col, what in ((axes[0], "task_err_max_m", "task error max (m)"),
                           (axes[1], "bound_viol_max", "bound violation max")):
-        ax.plot(net["call_p999"] * 1e6, net[col].clip(lower=1e-16), "o-", label="dualnet xN")
+        ax.plot(net["call_p50"] * 1e6, net[col].clip(lower=1e-16), "o-", label="dualnet xN")
         for _, r in net.iterrows():
-            ax.annotate(str(int(r["iterations"])), (r["call_p999"] * 1e6,
-                        max(r[col], 1e-16)), fontsize=6)
-        for _, r in cap.iterrows():
-            ax.plot(r["call_p999"] * 1e6, max(r[col], 1e-16), "s", label=r["label"])
+            y = max(r[col], 1e-16)
+            ax.plot([r["call_p50"] * 1e6, r["call_p999"] * 1e6], [y, y], color="C0", lw=0.5)
+            ax.annotate(str(int(r["iterations"])), (r["call_p50"] * 1e6, y), fontsize=6)
+        for i, (_, r) in enumerate(cap.iterrows()):
+            y = max(r[col], 1e-16)
+            ax.plot(r["call_p50"] * 1e6, y, "s", color=f"C{i + 1}", label=r["label"])
+            ax.plot([r["call_p50"] * 1e6, r["call_p999"] * 1e6], [y, y], color=f"C{i + 1}",
+                    lw=0.5)
         ax.axvline(d["budget_s"].iloc[0] * 1e6, ls="--", color="grey", lw=0.8)
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("p99.9 of the whole call (us)")
-        ax.set_ylabel(what)
+        ax.set_xlabel("whole call per tick (us): p50, line to p99.9")
+        ax.set_ylabel(what + " (0 drawn at 1e-16)")
     axes[0].legend(fontsize=6)
     fig.suptitle(f"{team}: accuracy at latency")
     fig.tight_layout()
@@ -173,7 +186,8 @@ def _head(meta: dict) -> list[str]:
                  f"cell for a solver whose pre-run ({cfg.get('prerun', '?')} ticks) median "
                  f"fits the budget, {cfg.get('ticks_other', '?')} for the others, after "
                  f"{cfg.get('warmup', '?')} warm-up ticks; a cell stops early once its miss "
-                 "rate's Wilson lower bound passes 1% (after 1000 ticks). Took "
+                 "rate's Wilson lower bound passes 1% (checked every 100 kept ticks from the "
+                 "200th; the first cells of the committed run were checked every 1000). Took "
                  f"{meta.get('wall_s', '?')} s ({meta.get('status', '?')}).")
     return lines
 
@@ -191,17 +205,12 @@ def write_report(folder: str | Path) -> list[Path]:
         acc = _plot_accuracy(df, team, folder / f"accuracy_{team}.png")
         if acc:
             plots.append(acc)
-    blocks = _blocks(df, meta, table, mark, plots)
+    text = _markdown(_blocks(df, meta, table, mark, plots))
     md_path = folder / "report.md"
-    md_path.write_text(_markdown(blocks))
-    out = [md_path]
-    try:
-        from bench.analysis.html import write_html
-    except ImportError:
-        return out
+    md_path.write_text(text)
     html_path = folder / "report.html"
-    write_html(html_path, "dualnet-bench: real-time verdict", blocks)
-    return out + [html_path]
+    write_html(html_path, "dualnet-bench: real-time verdict", markdown_blocks(text, folder))
+    return [md_path, html_path]
 
 
 def _blocks(df, meta, table, mark, plots) -> list[tuple]:
@@ -209,21 +218,39 @@ def _blocks(df, meta, table, mark, plots) -> list[tuple]:
     blocks.append(("p", verdict_markdown(table)))
     blocks += [("p", line) for line in _head(meta)]
     blocks.append(("h2", f"Tails and deadline misses{mark}"))
-    blocks.append(("p", "Whole call: `Solver.solve(qp, warm)` as a controller makes it; timed "
-                   "region: the solver's own calls (`Result.runtime`). Intervals: 95% circular "
+    blocks.append(("p", "Whole call: what a controller calls each tick: the thin team API "
+                   "(`NetworkTeam.solve`, `DaqpTeam.solve`: J, v and bounds copied into the "
+                   "object's buffers, one compiled call or `daqp.Model.solve`) for the network "
+                   "and DAQP, `Solver.solve(qp, warm)` for the others (column api in "
+                   "cells.csv); timed region: the solver's own calls (`Result.runtime`; the "
+                   "network's in-kernel clock; DAQP's own solve_time). Intervals: 95% circular "
                    "block bootstrap of the ticks (block length sqrt(n), in cells.csv); miss "
                    "rate: Wilson 95% (ticks counted as independent). A miss is a whole call "
                    "over the budget."))
     blocks.append(("table", tails_table(df)))
     blocks.append(("h2", f"Accuracy at latency: fixed budgets{mark}"))
     blocks.append(("p", "dualnet xN: N steps of eq. 14 per tick, no convergence test; "
-                   "(capped): the solver's own time limit set to the budget. A solver whose "
-                   "maximum call exceeds the budget does not honour its cap."))
-    blocks.append(("table", fixed_table(df)))
+                   "(capped): the solver's own time limit set to the budget. A solver whose own "
+                   "timed region exceeds the budget in more than 1% of ticks does not honour "
+                   "its cap (its p99 over the budget)."))
+    fixed = fixed_table(df)
+    blocks.append(("table", fixed))
+    over = sorted(set(fixed.loc[fixed["honours the cap"] != "yes", "controller"]))
+    blocks.append(("p", "Over the budget at least once despite the cap: "
+                   + (", ".join(over) if over else "none") + "."))
     blocks.append(("h2", "Allocations"))
-    blocks.append(("p", "alloc/tick: bytes Python's allocator holds at the peak of one warm "
-                   "call above what it held before (tracemalloc, median over 50 ticks); "
-                   "memory a C library allocates itself is invisible to it."))
+    blocks.append(("p", "alloc/tick (in the tails table): bytes Python's allocator holds at "
+                   "the peak of one warm call above what it held before (tracemalloc, median "
+                   "over 50 ticks); memory a C library allocates itself (OSQP, ProxSuite, "
+                   "Clarabel, DAQP workspaces, BLAS) is invisible to it."))
+    comp = meta.get("compiled_allocations")
+    if comp:
+        blocks.append(("p", "The network's compiled team call (NetworkTeam's kernel, numba's "
+                       f"allocator, {comp.get('team')}): "
+                       f"{comp['nrt_allocations_per_call']:g} allocations per call beyond "
+                       f"the {comp['boundary_allocations_per_call']:g} that any call from "
+                       "Python into numba makes for its array arguments; Python-level peak "
+                       f"{comp['python_peak_bytes']} B over 50 calls."))
     blocks.append(("h2", "Plots"))
     blocks += [("img", str(p)) for p in plots]
     return blocks

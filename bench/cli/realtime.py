@@ -19,7 +19,7 @@ QUICK = {"teams": ["transport"], "solvers": ["dualnet", "daqp"], "periods_ms": [
          "ticks": 500, "ticks_other": 200}
 #: `recommend`'s default solvers and kept ticks per solver (under two minutes in all).
 RECOMMEND_SOLVERS = ["dualnet", "daqp", "osqp", "proxsuite", "clarabel"]
-RECOMMEND_TICKS = 2000
+RECOMMEND_TICKS = 1000
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
@@ -179,7 +179,7 @@ def _recommend_team(args: argparse.Namespace):
 
 def cmd_recommend(args: argparse.Namespace) -> int:
     from bench.analysis.realtime import verdict_cells
-    from bench.analysis.verdict import recommendation, verdict_markdown, verdict_table
+    from bench.analysis.verdict import verdict_markdown, verdict_table
     from bench.measure.conditions import conditions, conditions_line, contention
     from bench.realtime import cells as C
     from bench.realtime.run import measure_any
@@ -200,15 +200,18 @@ def cmd_recommend(args: argparse.Namespace) -> int:
         print(f"note: {warning}")
     rows = []
     for name in names:
-        row = measure_any((C.Cell(team, name, period, frac), ticks, max(300, ticks // 5), True))
+        row = measure_any((C.Cell(team, name, period, frac), ticks, max(300, ticks // 4), True))
         _progress(row)
         rows.append(row)
     import pandas as pd
 
-    table = verdict_table(verdict_cells(pd.DataFrame(rows)))
+    cells = verdict_cells(pd.DataFrame(rows))
+    table = verdict_table(cells)
     print(verdict_markdown(table))
-    for line in recommendation(table):
-        print(line)
+    if table.empty:
+        best = cells.sort_values(["meet_rate", "p999_s"], ascending=[False, True]).iloc[0]
+        print(f"closest: {best.solver}, deadline met at accuracy in {best.meet_rate:.2%} of "
+              f"ticks (p99.9 {best.p999_s * 1e6:.0f} us); the verdict asks for 99.9%.")
     print(f"(measured in {time.perf_counter() - t0:.0f} s; {ticks} ticks per solver: a first "
-          "look, not the full run's 10^5)")
+          "look, not a full run)")
     return 0

@@ -56,7 +56,7 @@ class Ticks:
 def run_ticks(cell: Cell, ticks: int, warmup: int = WARMUP, stop_early: bool = True,
               thin: bool = True, fewer: tuple[int, int] | None = None) -> Ticks:
     """Run `warmup + ticks` ticks of `cell` (fewer once `stats.should_stop` says so, checked
-    every STOP_AFTER kept ticks when `stop_early`); `thin`: the team API where there is one
+    every STOP_EVERY kept ticks when `stop_early`); `thin`: the team API where there is one
     (`bench.realtime.controllers`). `fewer` = (pre, other): after `pre` kept ticks, a cell
     whose median call is over the budget (it cannot meet the deadline) keeps `other` ticks
     in all (`Ticks.can_meet` says which)."""
@@ -100,7 +100,7 @@ def run_ticks(cell: Cell, ticks: int, warmup: int = WARMUP, stop_early: bool = T
         if fewer and kept == fewer[0]:
             can = bool(np.median(arr["call"][:kept]) <= budget)
             limit = limit if can else warmup + max(fewer)
-        if stop_early and kept % stats.STOP_AFTER == 0 and stats.should_stop(misses, kept):
+        if stop_early and kept % stats.STOP_EVERY == 0 and stats.should_stop(misses, kept):
             stopped = True
             break
     wall = clock() - start

@@ -56,6 +56,15 @@ def _audit(cell: Cell) -> dict[str, float]:
     return alloc.per_call(controller(cell, qps[0]), qps)
 
 
+def _compiled(cells: Sequence[Cell]) -> dict | None:
+    """The network's compiled-path audit on the first team of the run."""
+    if not cells:
+        return None
+    plant = Plant(cells[0].team.build())
+    qp, _, _ = plant.tick(0.0)
+    return {"team": cells[0].team.label, **alloc.compiled_allocations(qp)}
+
+
 def measure(cell: Cell, ticks: int, ticks_other: int, stop_early: bool = True) -> dict:
     """One cell's CSV row: pre-run, kept ticks, tail statistics, allocation audit."""
     t = run_ticks(cell, max(ticks, ticks_other), stop_early=stop_early,
@@ -159,6 +168,7 @@ def run(out: str | os.PathLike, cells: Sequence[Cell], ticks: int, ticks_other: 
         finally:
             os.close(fd)
         meta["conditions"]["load_after"] = load_average()
+        meta["compiled_allocations"] = _compiled(cells)
         write_json(meta_path, {**meta, "status": "finished", "wall_s": round(
             time.perf_counter() - start, 1), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "contention_after": contention()})

@@ -20,9 +20,11 @@ NAMES = ("p50", "p90", "p99", "p999")
 RESAMPLES = 200
 LEVEL = 0.95
 _Z = 1.959963984540054  # the two-sided 95% normal quantile
-#: Miss rate whose Wilson lower bound stops a cell early, and the ticks seen before it may.
+#: Miss rate whose Wilson lower bound stops a cell early, the ticks seen before it may, and
+#: how often (in kept ticks) the rule is checked.
 STOP_RATE = 0.01
-STOP_AFTER = 1000
+STOP_AFTER = 200
+STOP_EVERY = 100
 
 
 def block_length(n: int) -> int:

@@ -11,6 +11,8 @@ the tick's task error, so measuring it costs no second pass.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -45,10 +47,16 @@ class TeamSpec:
 
     @property
     def family(self) -> str:
+        if self.robot or self.urdf:
+            return self.robot or f"urdf {Path(self.urdf[0]).stem}"  # type: ignore[index]
         return {"transport": "paper 5.1", "tracking": "paper 5.2"}.get(self.scenario,
                                                                        self.scenario)
 
     def build(self) -> Scenario:
+        """The team's Scenario, made once per process (its start poses cost an IK solve)."""
+        return _built(self)
+
+    def _make(self) -> Scenario:
         if self.robot is not None:
             return robot_team(self.robot, self.k or 2)
         if self.urdf is not None:
@@ -56,6 +64,11 @@ class TeamSpec:
 
             register_urdf(*self.urdf, k=self.k or 2)
         return make_scenario(self.scenario, k=self.k)
+
+
+@lru_cache(maxsize=16)
+def _built(spec: TeamSpec) -> Scenario:
+    return spec._make()
 
 
 def robot_team(robot: str, k: int, seed: int = 0) -> Scenario:
