@@ -98,12 +98,7 @@ class ClarabelSolver(Solver):
 
 def _rhs(qp: CoopQP) -> np.ndarray:
     """[v_1..v_k; eta_plus; -eta_minus], computed once per QP."""
-    b = qp.__dict__.get("_clarabel_rhs")
-    if b is None:
-        b = np.concatenate([qp.b, qp.ub, -qp.lb])
-        b.setflags(write=False)
-        qp.__dict__["_clarabel_rhs"] = b
-    return b
+    return qp.cached("clarabel_rhs", lambda q: np.concatenate([q.b, q.ub, -q.lb]))
 
 
 register("clarabel", ClarabelSolver)

@@ -158,12 +158,7 @@ class CVXPYSolver(Solver):
 
 def _hcat(qp: CoopQP) -> np.ndarray:
     """[J_1 .. J_k] (n x sum m_i), computed once per QP."""
-    J = qp.__dict__.get("_cvxpy_hcat")
-    if J is None:
-        J = np.hstack(qp.jacobians)
-        J.setflags(write=False)
-        qp.__dict__["_cvxpy_hcat"] = J
-    return J
+    return qp.cached("cvxpy_hcat", lambda q: np.hstack(q.jacobians))
 
 
 register("cvxpy", CVXPYSolver)

@@ -114,13 +114,8 @@ class OSQPSolver(Solver):
 
 def _bounds(qp: CoopQP) -> tuple[np.ndarray, np.ndarray]:
     """l = [b; eta_minus], u = [b; eta_plus], computed once per QP."""
-    cache = qp.__dict__.get("_osqp_bounds")
-    if cache is None:
-        cache = (np.concatenate([qp.b, qp.lb]), np.concatenate([qp.b, qp.ub]))
-        for arr in cache:
-            arr.setflags(write=False)
-        qp.__dict__["_osqp_bounds"] = cache
-    return cache
+    return qp.cached("osqp_bounds", lambda q: (np.concatenate([q.b, q.lb]),
+                                               np.concatenate([q.b, q.ub])))
 
 
 register("osqp", OSQPSolver)

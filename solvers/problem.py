@@ -15,12 +15,16 @@ network (eq. 14) sees.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TypeVar
 
 import numpy as np
 import qpsolvers
 import scipy.sparse as sp
+
+T = TypeVar("T")
 
 
 def g(x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -78,7 +82,8 @@ class CoopQP:
 
     Every array is read-only, and so is every stacked form (`A_dense`, `A_csc`, `b`, `lb`,
     `ub`, `problem`, `team`): each is computed once, on first use, and a solver cannot change
-    what the next solver sees.
+    what the next solver sees. A backend's own derived data (its right-hand side, its bound
+    vectors) goes through `cached`, the one per-problem cache: no backend writes into the QP.
 
     Raises:
         ValueError: naming what is wrong (shapes, NaN/inf, lower > upper, k < 1, m_i < n).
@@ -255,6 +260,19 @@ class CoopQP:
             cache[sparse] = qpsolvers.Problem(P, frozen(np.zeros(N)), None, None,
                                               self.A(sparse), self.b, self.lb, self.ub)
         return cache[sparse]
+
+    def cached(self, key: str, build: Callable[[CoopQP], T]) -> T:
+        """The one per-problem cache a backend may use: `build(self)` computed once per QP
+        under `key` (name it after the backend) and kept with the QP; every array in it
+        (alone or in a tuple) is made read-only, so no solve can change what the next sees."""
+        store = self.__dict__.setdefault("_derived", {})
+        if key not in store:
+            value = build(self)
+            for arr in value if isinstance(value, tuple) else (value,):
+                if isinstance(arr, np.ndarray):
+                    arr.setflags(write=False)
+            store[key] = value
+        return store[key]
 
     @cached_property
     def team(self) -> TeamArrays:

@@ -111,3 +111,27 @@ def test_per_arm_targets_stack_into_b():
     per_arm = CoopQP(qp.jacobians, v, qp.lower, qp.upper)
     np.testing.assert_array_equal(per_arm.b, v.ravel())
     assert not per_arm.shared_task and _team().shared_task
+
+
+def test_the_per_problem_cache_builds_once_and_freezes():
+    qp, calls = _team(), []
+
+    def build(q):
+        calls.append(q)
+        return np.concatenate([q.b, q.ub]), np.ones(2)
+
+    first = qp.cached("t-rhs", build)
+    assert qp.cached("t-rhs", build) is first and calls == [qp]
+    assert all(not arr.flags.writeable for arr in first)
+    assert _team().cached("t-rhs", build) is not first and len(calls) == 2  # per QP
+
+
+def test_no_backend_writes_into_the_problem():
+    from pathlib import Path
+
+    import solvers
+
+    folder = Path(solvers.__file__).parent
+    writers = [p.name for p in folder.glob("*.py")
+               if p.name != "problem.py" and "__dict__" in p.read_text()]
+    assert writers == []
