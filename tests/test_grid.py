@@ -8,12 +8,8 @@ import re
 import numpy as np
 import pytest
 
-from bench.problems import budget
-
-from bench.problems import generator
-
+from bench.problems import budget, generator
 from bench.run import config as plan
-
 from bench.run import recipes as sets
 from bench.scenarios.registry import make_scenario
 

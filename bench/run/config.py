@@ -9,10 +9,10 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import solvers
+from bench.measure.timing import Repeats
+from bench.names import set_label
 from bench.scenarios import registry as scenarios
 from bench.world import models
-from bench.names import set_label
-from bench.measure.timing import Repeats
 from solvers.base import PRESETS
 
 MODES = ("cold", "warm")
@@ -96,7 +96,7 @@ class GridConfig:
     #: shipped robots (bench.world.models) whose conditioning sets the grid holds
     #: (bench.problems.conditioning, `run --grid conditioning`)
     robots: tuple[str, ...] = ()
-    #: keep built sets under bench.problems.cache.cache_dir() (keyed by parameters and generator code)
+    #: keep built sets under bench.problems.cache.cache_dir() (keyed by recipe and generator code)
     cache: bool = True
     solver_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: solver name -> the largest k it runs at (a team size cap, e.g. for dense solvers)
