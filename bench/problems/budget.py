@@ -48,7 +48,7 @@ MIN_RANGE = 1e-5
 #: No problem of a set that is not a stress set lies within this margin (relative box shrink,
 #: bench.problems.margin) of infeasibility; the budget builds them SAFE_MARGIN away.
 MIN_MARGIN = 0.01
-SAFE_MARGIN = 0.02
+SAFE_MARGIN = 0.0125
 #: A box scale within this (relative to b) under where the answer touches the box would leave
 #: a joint at its bound with a nearly zero multiplier: the margin floor never goes there.
 DEGENERATE_GAP = 1e-3
@@ -107,9 +107,10 @@ def feasible_history(history: Sequence[CoopQP]) -> tuple[CoopQP, ...]:
 
 def budget_item(item: ProblemItem, budget: float = BUDGET) -> ProblemItem:
     """The item with its QP and history scaled to `budget_scale`, solved exactly again, its
-    history cut to its feasible end (`feasible_history`); an infeasible item is kept as it is."""
+    history cut to its feasible end (`feasible_history`); an infeasible item keeps its box,
+    its history cut the same way."""
     if not item.feasible:
-        return item
+        return replace(item, history=feasible_history(item.history))
     c = budget_scale(item, budget)
     qp = _scaled(item.qp, c)
     sols = solve_modules(qp.jacobians, qp.targets, qp.lower, qp.upper,
