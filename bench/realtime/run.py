@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import multiprocessing as mp
 import os
 import time
@@ -103,6 +104,15 @@ def measure_any(args: tuple) -> dict:
     return (measure_isolated if cell.solver in THREADED else measure)(*args)
 
 
+def _old_meta(path: Path) -> dict:
+    """The meta.json a resumed run found (empty when unreadable: facts, not a reason to stop)."""
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return meta if isinstance(meta, dict) else {}
+
+
 def read_done(path: Path) -> set[tuple[str, ...]]:
     """Keys of the finished cells of a CSV this module wrote (its header checked)."""
     text = path.read_text()
@@ -149,7 +159,10 @@ def run(out: str | os.PathLike, cells: Sequence[Cell], ticks: int, ticks_other: 
         done = read_done(path) if resume and path.exists() else set()
         todo = [c for c in cells if c.key not in done]
         warning = contention()
-        meta = {"status": "running", "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        before = _old_meta(meta_path) if done else {}
+        now = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        meta = {"status": "running", "started": before.get("started", now), "resumed": now,
+                "earlier_wall_s": before.get("wall_s", 0.0) + before.get("earlier_wall_s", 0.0),
                 "conditions": conditions(), "contention": warning,
                 "config": {**(config or {}), "ticks": ticks, "ticks_other": ticks_other,
                            "prerun": PRERUN, "warmup": WARMUP, "workers": workers,
