@@ -48,13 +48,14 @@ from solvers._dualnet_kernels import (
     rk4,
 )
 
-# Threads of the prange kernel. OpenMP first: its parallel region starts in ~1.5 us here,
-# numba's own workqueue in ~120 us (TBB is not in numba's pip dependencies). Passive waiting
-# by default: a spinning OpenMP thread holds its core after each region, so on a machine with
-# no idle core the spinning team made the kernel ~4x slower (k = 1024: median 14 ms spinning,
-# 3.8 ms passive, against 1 ms serial). OpenMP reads OMP_WAIT_POLICY once, when it is loaded,
-# and qpsolvers, proxsuite and pinocchio load it on import: so `solvers/__init__.py` sets the
-# default PASSIVE first thing (a user's own OMP_WAIT_POLICY or NUMBA_THREADING_LAYER decides).
+# Threads of the prange kernel. OpenMP first: its parallel region starts in ~1.5 us with an idle
+# core, numba's own workqueue in ~120 us (TBB is not in numba's pip dependencies). Passive
+# waiting by default: a spinning OpenMP thread keeps its core after each region. Measured on 2
+# busy cores (load 13-15), k = 1024, two threads, median per call: 13 ms passive, 23 ms active,
+# 24 ms with OpenMP's default; the spinning threads slowed the serial kernel beside them to
+# 20-24 ms (7 ms passive). OpenMP reads OMP_WAIT_POLICY once, when it is loaded, and qpsolvers,
+# proxsuite and pinocchio load it on import: `solvers/__init__.py` sets the default first
+# thing (a user's own OMP_WAIT_POLICY or NUMBA_THREADING_LAYER decides).
 if "NUMBA_THREADING_LAYER" not in os.environ and \
         "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]

@@ -245,6 +245,18 @@ def test_fast_path_matches_solver():
     assert again.iterations == 0
 
 
+def test_a_new_shapes_workspace_is_set_up_inside_the_timed_run():
+    """Cold mode times every peer's construction: the network's workspace is made in `run`."""
+    from solvers.base import COLD
+
+    net, qp = DualNet("mid"), random_qp(3, k=2)
+    job = net.prepare(qp, COLD)
+    assert job[0] is None and not net._teams  # prepare leaves the set-up to run
+    made = net.run(job)
+    assert net.prepare(qp, COLD)[0] is made  # found again: made once per shape
+    assert made.status == "optimal"
+
+
 @pytest.mark.parametrize("opts", [{"stepp": 1.0}, {"step": -1.0}, {"max_iter": 0},
                                   {"eps": float("nan")}, {"tol": "tight"}])
 def test_bad_options_are_clear_errors(opts):
