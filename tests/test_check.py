@@ -5,6 +5,7 @@ pass; the x bound is tight enough that an answer 10x past an honest one's error 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 import solvers
 from bench.analysis import check
 from bench.measure import metrics
-from bench.problems.generator import agreement_set
+from bench.problems.agreement import load as agreement_set
 from solvers import _team_kernels as team
 from solvers.base import Result, Solver, Tolerance, get_preset
 from solvers.dualnet import DualNet
@@ -102,7 +103,7 @@ MUTANTS = {
 def test_each_regression_fails_the_check(label: str, pset) -> None:
     name = _mutant(f"mutant:{label}", MUTANTS[label])
     try:
-        rows = check.check_agreement([name], "high", pset)
+        rows = check.check_agreement([name], "high", pset, modes="cold")
     finally:
         solvers.unregister(name)
     bad = [r for r in rows if not r.ok]
@@ -113,7 +114,7 @@ def test_each_regression_fails_the_check(label: str, pset) -> None:
 def test_unmutated_solvers_pass(name: str, pset) -> None:
     if name not in solvers.available():
         pytest.skip(f"{name} not available")
-    rows = check.check_agreement([name], "high", pset)
+    rows = check.check_agreement([name], "high", pset, modes="cold")
     assert [r for r in rows if not r.ok] == []
     assert all(r.kkt <= TOL for r in rows if r.feasible and r.found)
     assert all(r.tol == TOL for r in rows)
@@ -124,7 +125,7 @@ def test_the_check_reads_the_preset_not_the_solver(pset) -> None:
     name = _mutant("mutant:half", lambda p: solvers.make(
         "dualnet", Tolerance("half", get_preset(p).eps_abs / 2)))
     try:
-        rows = check.check_agreement([name], "high", pset)
+        rows = check.check_agreement([name], "high", pset, modes="cold")
     finally:
         solvers.unregister(name)
     assert all(r.ok for r in rows) and all(r.tol == TOL for r in rows)
@@ -138,7 +139,7 @@ def test_an_error_on_an_infeasible_item_fails(pset) -> None:
     name = _mutant("mutant:error", lambda p: Corrupted(solvers.make("exact", p),
                                                        _error_on_infeasible))
     try:
-        rows = check.check_agreement([name], "high", pset)
+        rows = check.check_agreement([name], "high", pset, modes="cold")
     finally:
         solvers.unregister(name)
     bad = [r for r in rows if not r.ok]
@@ -215,16 +216,18 @@ def _tightness(pset, bound: Callable[..., float]) -> tuple[int, int, int]:
 
 
 def _position_tasks(pset) -> list:
-    """The n = 3 items (the paper's QPs). On the n = 6 pose items the bound holds but no
-    honest answer reaches 10% of it: there it is valid, not tight."""
-    return [it for it in pset if it.qp.n == 3]
+    """The n = 3 items of the scenarios (the paper's QPs; the drawn envelope teams have too
+    many joints for one exact solve per joint). On the n = 6 pose items the bound holds but
+    no honest answer reaches 10% of it: there it is valid, not tight."""
+    return [it for it in pset if it.qp.n == 3 and not it.name.startswith("envelope")]
 
 
 def test_the_x_bound_holds_and_is_tight(pset) -> None:
     items, past, reach = _tightness(_position_tasks(pset), metrics.x_tolerance)
     assert past == 0  # valid: no honest answer lies outside
     assert reach >= items // 2  # tight: on most items an honest answer reaches 10% of it
-    assert _tightness([it for it in pset if it.qp.n == 6], metrics.x_tolerance)[1] == 0
+    assert _tightness([it for it in pset if it.qp.n == 6 and it.qp.size <= 40],
+                      metrics.x_tolerance)[1] == 0
 
 
 def test_a_bound_ten_times_looser_is_caught(pset) -> None:
@@ -247,3 +250,196 @@ def test_the_x_gate_catches_a_reference_that_disagrees(pset) -> None:
     near = item.solution.copy()
     near[0] += 0.1 * bound
     assert check.agreement("exact", replace(item, solution=near)).ok
+
+
+# --- regressions outside the old set's envelope, each caught by `check` alone --------------
+@pytest.fixture(scope="module")
+def small(pset):
+    """A scenario item with active bounds and history, a k = 8 team of up to 30 joints with
+    active bounds past the fourth arm and the eighth joint, a pose team, an infeasible team."""
+    from bench.problems.generator import ProblemSet
+
+    names = ("random-k4-m7-seed0-eta0.1049-0235", "envelope-mixed8-k8-n3-0001",
+             "envelope-pose6-k6-n6-0003", "envelope-infeasible7-k7-n3-0007")
+    return ProblemSet("small", 0.01, [it for it in pset if it.name in names])
+
+
+def _clipped_pinv(J, v, lo, hi):
+    return np.clip(np.linalg.pinv(J) @ v, lo, hi)
+
+
+_EXACT: dict[bytes, tuple] = {}
+
+
+class Exactish(Solver):
+    """The exact reference through the template, with a hook to plant one bug."""
+
+    name = "mutant"
+
+    def prepare(self, qp, start):
+        return qp, start
+
+    def answer(self, qp: CoopQP, start) -> tuple:
+        key = b"".join(a.tobytes() for a in (*qp.jacobians, qp.v_d, *qp.lower, *qp.upper))
+        if key not in _EXACT:  # the mutants share their exact answers: a fast test
+            r = solvers.make("exact", "high").solve(qp)
+            _EXACT[key] = r.status, r.x, r.y, r.z_box
+        return _EXACT[key]
+
+    def run(self, job):
+        from solvers.base import Outcome
+
+        qp, start = job
+        return Outcome(*self.answer(qp, start))
+
+
+class ArmsPastFour(Exactish):
+    def answer(self, qp, start):  # arms past the fourth: clipped J^+ v, bounds' duals lost
+        status, x, y, z = super().answer(qp, start)
+        if x is not None and qp.k > 4:
+            parts = qp.split(x)
+            for i in range(4, qp.k):
+                parts[i] = _clipped_pinv(qp.jacobians[i], qp.targets[i], qp.lower[i],
+                                         qp.upper[i])
+            x = np.concatenate(parts)
+        return status, x, None, None
+
+
+class JointsPastEight(Exactish):
+    def answer(self, qp, start):  # bounds of joints past the eighth ignored
+        wide = CoopQP(qp.jacobians, qp.v_d, [np.r_[lo[:8], lo[8:] - 1e3] for lo in qp.lower],
+                      [np.r_[hi[:8], hi[8:] + 1e3] for hi in qp.upper])
+        status, x, y, z = super().answer(wide, start)
+        return status, x, None, None
+
+
+class WarmLeak(Exactish):
+    def answer(self, qp, start):  # warm: hands back the last period's answer
+        if start.x is not None:
+            return "optimal", start.x, start.y, start.z_box
+        return super().answer(qp, start)
+
+
+class Writes(Exactish):
+    def prepare(self, qp, start):  # loosens the bounds of the QP it is handed, in its caches
+        for key, side in (("lower", -1e-2), ("upper", 1e-2)):
+            qp.__dict__[key] = tuple(b + side for b in qp.__dict__[key])
+        return qp, start
+
+
+class PrepareWork(Exactish):
+    def prepare(self, qp, start):  # the solve in the untimed prepare
+        r = solvers.make("exact", "high").solve(qp)
+        return qp, (r.status, r.x, r.y, r.z_box)
+
+    def run(self, job):
+        from solvers.base import Outcome
+
+        return Outcome(*job[1])
+
+
+class SleepsUntimed(Exactish):
+    def convert(self, out):  # 50 ms of untimed work per call
+        import time
+
+        time.sleep(0.05)
+        return out
+
+
+def _clock(value: float):
+    class Clock(Exactish):
+        def finish(self, *args):
+            r = super().finish(*args)
+            r.runtime = value
+            return r
+    return Clock
+
+
+class MaxIterFound(Exactish):
+    def finish(self, *args):
+        r = super().finish(*args)
+        r.status = "max_iter" if r.found else r.status
+        return r
+
+
+class FlippedBoxDuals(Exactish):
+    def answer(self, qp, start):
+        status, x, y, z = super().answer(qp, start)
+        return status, x, y, None if z is None else -z
+
+
+def _low_mid_x100(preset: str) -> Solver:
+    eps = get_preset(preset).eps_abs
+    return solvers.make("dualnet", Tolerance("wrong", eps * 100) if preset != "high" else preset)
+
+
+REGRESSIONS = {
+    "arms past the fourth": ArmsPastFour,
+    "joints past the eighth": JointsPastEight,
+    "tolerance x100 at low and mid only": _low_mid_x100,
+    "warm-start leak": WarmLeak,
+    "found = True with status max_iter": MaxIterFound,
+    "NaN runtime": _clock(math.nan),
+    "negative runtime": _clock(-2e-6),
+    "runtime above its call time": _clock(10.0),
+    "writes into the problem's cached arrays": Writes,
+    "work in the untimed prepare": PrepareWork,
+    "50 ms of untimed work per call": SleepsUntimed,
+    "z_box sign flipped": FlippedBoxDuals,
+}
+
+
+def _check(name: str, make, pset, **kw) -> list:
+    solvers.register(name, lambda preset="high", **o: make(preset))
+    try:
+        return check.check_agreement([name], pset=pset, **kw)
+    finally:
+        solvers.unregister(name)
+
+
+@pytest.mark.parametrize("label", list(REGRESSIONS))
+def test_each_envelope_regression_fails_the_check(label: str, small) -> None:
+    rows = _check(f"mutant:{label}", REGRESSIONS[label], small)
+    assert check.failures(rows), f"{label} passes the check"
+
+
+def test_the_unmutated_template_passes_every_preset_and_mode(small) -> None:
+    rows = _check("mutant:none", Exactish, small)  # the near miss of every mutant above
+    assert check.failures(rows) == [] and {r.mode for r in rows} == {"cold", "warm"}
+    assert {r.preset for r in rows} == {"low", "mid", "high"}
+
+
+def test_the_old_envelope_and_one_preset_miss_these(small) -> None:
+    old = type(small)("old", 0.01, [it for it in small if it.qp.k <= 4])
+    for make in (ArmsPastFour, JointsPastEight):
+        assert check.failures(_check("mutant:old", make, old)) == []
+    assert check.failures(_check("mutant:high", _low_mid_x100, small, presets="high")) == []
+    assert check.failures(_check("mutant:cold", WarmLeak, small, modes="cold")) == []
+
+
+def test_a_writer_does_not_reach_the_next_solver(small) -> None:
+    solvers.register("mutant:writes", lambda preset="high", **o: Writes(preset))
+    try:
+        rows = check.check_agreement(["mutant:writes", "exact"], "high", "cold", small)
+    finally:
+        solvers.unregister("mutant:writes")
+    assert all(r.ok for r in rows if r.solver == "exact")
+    assert any(not r.ok for r in rows if r.solver == "mutant:writes")
+
+
+def test_an_undeclared_backend_is_reported_not_gated(small, monkeypatch, capsys) -> None:
+    from bench.cli.main import main
+
+    monkeypatch.setattr("bench.problems.agreement.load", lambda: small)
+    name = "qpsolvers:cvxopt"  # as if cvxopt were installed, and disagreed
+    solvers.register(name, lambda preset="high", **o: Corrupted(
+        solvers.make("exact", preset), _shift_x(1e-3)))
+    try:
+        code = main(["check", "--solvers", f"exact,{name}", "--preset", "high", "--no-warm"])
+        out = capsys.readouterr().out
+        assert code == 0 and "ungated, disagrees qpsolvers:cvxopt" in out
+        assert "not gated (not declared by the project): qpsolvers:cvxopt" in out
+        monkeypatch.setattr(check, "declared", lambda: frozenset({"cvxopt", "qpsolvers"}))
+        assert main(["check", "--solvers", name, "--preset", "high", "--no-warm"]) == 1
+    finally:
+        solvers.unregister(name)

@@ -56,7 +56,8 @@ def add_problems(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--save", metavar="PATH", help="write the (single) set to PATH (.npz)")
     p.add_argument("--save-agreement", metavar="PATH",
-                   help="rebuild the agreement set (bench.problems.generator.build_agreement_set) to PATH")
+                   help="rebuild the agreement set (bench.problems.agreement.build: the same bytes each "
+                   "time) to PATH")
     add_urdf_flags(p)
     p.set_defaults(func=_cmd_problems)
 
@@ -121,8 +122,10 @@ def _cmd_problems(args: argparse.Namespace) -> int:
         if path is not None and not path.endswith(".npz"):  # numpy would append it silently
             raise UserError(f"{flag} {path}: the file name must end in .npz.")
     if args.save_agreement:
-        ps = generator.build_agreement_set()
-        ps.save(args.save_agreement)
+        from bench.problems import agreement
+
+        ps = agreement.build()
+        agreement.save(ps, args.save_agreement)
         print(f"wrote {len(ps)} problems to {args.save_agreement}")
         return 0
     sets = _problem_sets(args)
@@ -176,7 +179,9 @@ def _cmd_export(args: argparse.Namespace) -> int:
         if given:
             flags = ", ".join("--" + key.replace("_", "-") for key in given)
             raise UserError(f"{flags} apply only to a generated set (--scenario), not to --set.")
-        pset = generator.agreement_set()
+        from bench.problems.agreement import load
+
+        pset = load()
     else:  # exactly the set `dualnet-bench run` solves at this grid point
         from bench.run import config as plan
         from bench.run import recipes as sets

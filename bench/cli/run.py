@@ -20,6 +20,7 @@ from bench.cli.args import (
     str_list,
 )
 from bench.cli.robots import add_urdf_flags, urdf_entry
+from solvers.base import PRESETS
 
 
 # --- run, check -------------------------------------------------------------------------------
@@ -204,10 +205,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def add_check(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("check", help="every solver at `high`, judged at the preset's "
-                       "tolerance (recomputed KKT residuals, x against the committed exact "
+    p = sub.add_parser("check", help="every solver at every preset, cold and warm, judged at "
+                       "the preset's tolerance (recomputed KKT residuals, x against the committed exact "
                        "solutions, bench/data/agreement.npz); exit 1 on disagreement")
     p.add_argument("--solvers", type=str_list, help="comma-separated solver names (default: all)")
+    p.add_argument("--preset", choices=[*PRESETS, "all"], default="all",
+                   help="the preset(s) to judge at (default: all)")
+    p.add_argument("--warm", action=argparse.BooleanOptionalAction, default=True,
+                   help="also solve each item warm after its earlier QPs (default: on)")
+    p.add_argument("--jobs", type=positive_int, default=1, metavar="N",
+                   help="worker processes sharing the solvers (default: 1)")
     p.set_defaults(func=_cmd_check)
 
 
@@ -216,32 +223,12 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
     if args.solvers == []:  # `--solvers ""` would check nothing and pass
         raise UserError("--solvers names no solver; give one or more, e.g. --solvers osqp,dualnet.")
-    rows = check.check_agreement(args.solvers)
-    by_solver: dict[str, list] = {}
-    for r in rows:
-        by_solver.setdefault(r.solver, []).append(r)
-    # errors are over the answers a solver claims (found); documented misses are counted apart
-    print(f"{'solver':<24} {'agree':>7} {'known misses':>12} {'max KKT/tol':>12} "
-          f"{'max x error':>12} {'max error/allowed':>18}")
-    for name, rs in by_solver.items():
-        claimed = [r for r in rs if r.feasible and r.found]
-        misses = sum(r.ok and bool(r.reason) for r in rs)
-        ratios = [r.x_error / r.bound for r in claimed if r.bound > 0]
-        print(f"{name:<24} {sum(r.ok for r in rs):>3}/{len(rs):<3} {misses:>12} "
-              f"{max((r.kkt / r.tol for r in claimed), default=float('nan')):>12.2e} "
-              f"{max((r.x_error for r in claimed), default=float('nan')):>12.2e} "
-              f"{max(ratios, default=float('nan')):>18.2e}")
-    for r in rows:
-        if r.ok and r.reason:  # documented: not found, no certificate, or the solver's duals
-            print(f"known miss: {r.solver} on {r.problem} (found={r.found}, status "
-                  f"{r.status}): {r.reason}")
-    bad = [r for r in rows if not r.ok]
-    for r in bad:
-        print(f"DISAGREE {r.solver} on {r.problem}: max KKT residual {r.kkt:.3e} (preset "
-              f"{r.tol:g}, {r.duals} duals), x error {r.x_error:.3e} (allowed {r.bound:.3e}), "
-              f"found={r.found}, status {r.status}: {r.reason}")
-    print(f"{len(rows) - len(bad)}/{len(rows)} agree")
-    return 1 if bad else 0
+    presets = tuple(PRESETS) if args.preset == "all" else (args.preset,)
+    modes = ("cold", "warm") if args.warm else ("cold",)
+    rows = check.check_agreement(args.solvers, presets, modes, jobs=args.jobs)
+    for line in check.summary_lines(rows):
+        print(line)
+    return 1 if check.failures(rows) else 0
 
 
 
