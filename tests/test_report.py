@@ -58,8 +58,8 @@ def _test_rows() -> list[dict]:
 
 def _write_results(folder: Path, rows: list[dict]) -> None:
     pd.DataFrame(rows).to_csv(folder / "results.csv", index=False)
-    meta = {"date": "2026-01-01", "machine": {"cpu": "test CPU", "python": "3.11",
-                                               "libraries": {"numpy": "2.4"}},
+    meta = {"date": "2026-01-01", "status": "finished",
+            "machine": {"cpu": "test CPU", "python": "3.11", "libraries": {"numpy": "2.4"}},
             "config": {"time_limit_s": 1.0, "repeats": 3},
             "harness_overhead": {"median_s": 2e-6, "p95_s": 3e-6},
             "solvers": {"osqp": {"osqp": "1.1.3"}, "dualnet": {}}}
@@ -300,8 +300,10 @@ def test_the_report_opens_with_the_verdict(written: tuple[Path, str]) -> None:
     assert text.index("# dualnet-bench report") < verdict_at
     # at mid, warm: osqp calls take 0.1 ms x k + 2 us, dualnet's 0.202 ms (failing k = 8),
     # pinv fails everything; a 1 kHz loop's 0.5 ms budget leaves k = 8 to none, 500 Hz's to osqp
-    assert "- random m=6, 1 kHz: k = 1: osqp; k = 2-4: dualnet; k = 8: none" in text
-    assert "- random m=6, 500 Hz: k = 1: osqp; k = 2-4: dualnet; k = 8: osqp" in text
+    assert ("- 1 kHz: dualnet for every family and k, except random m=6: k = 1: osqp; "
+            "k = 2-4: dualnet; k = 8: none\n") in text
+    assert ("- 500 Hz: dualnet for every family and k, except random m=6: k = 1: osqp; "
+            "k = 2-4: dualnet; k = 8: osqp\n") in text
     assert "| random m=6 | 4 | 1 kHz | dualnet 202 [202, 202] µs, 100% of 2 | osqp 402" in text
 
 

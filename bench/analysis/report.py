@@ -21,8 +21,8 @@ import numpy as np
 import pandas as pd
 
 from bench.analysis import aggregates, stats, verdict
-from bench.analysis import scale as report_scale
 from bench.analysis import conditioning as report_conditioning
+from bench.analysis import scale as report_scale
 from bench.analysis.header import header
 from bench.analysis.html import markdown_blocks, write_html
 from bench.analysis.plots import (
@@ -157,7 +157,9 @@ def sgm_table(df: pd.DataFrame, preset: str, mode: str, time_limit_s: float
     raw = runtime_means(sub, time_limit_s)
     ranks = raw.rank(method="min").astype(int)
     table = pd.DataFrame(index=raw.index)
-    table["success %"] = sub.groupby("solver")["success"].mean() * 100.0
+    rate = sub.groupby("solver")["success"].agg(["mean", "size"])
+    table["success % (n)"] = [f"{fmt(100 * r, 4)} ({n})" for r, n in
+                              zip(rate["mean"], rate["size"], strict=True)]
     for shift in SHIFTS_S:
         table[f"runtime mean, shift {_shift_label(shift)} [µs]"] = [
             with_interval(metrics.charged_runtimes(g["runtime"], g["success"], time_limit_s),
