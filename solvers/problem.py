@@ -339,26 +339,3 @@ def speed_bounds(m: int, eta: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     if not (np.isfinite(eta) and eta > 0):
         raise ValueError(f"eta must be a positive finite speed in rad/s, got {eta}.")
     return np.full(m, -float(eta)), np.full(m, float(eta))
-
-
-def joint_limited_bounds(
-    eta_minus: np.ndarray,
-    eta_plus: np.ndarray,
-    theta: np.ndarray,
-    theta_min: np.ndarray,
-    theta_max: np.ndarray,
-    c0: float = 1.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Remark 1: joint-angle limits folded into the speed bounds.
-
-        max(eta_minus, c0 (theta_min - theta)) <= theta_dot <= min(eta_plus, c0 (theta_max - theta))
-
-    Where theta lies outside its limits the interval would be empty; it is then clamped to the
-    nearest feasible speed (the one pulling the joint back), so the bounds stay ordered.
-    """
-    if not (np.isfinite(c0) and c0 > 0):
-        raise ValueError(f"c0 must be positive and finite, got {c0}.")
-    lo = np.maximum(eta_minus, c0 * (np.asarray(theta_min) - theta))
-    hi = np.minimum(eta_plus, c0 * (np.asarray(theta_max) - theta))
-    return np.minimum(lo, eta_plus), np.maximum(hi, np.minimum(lo, eta_plus))
-

@@ -232,3 +232,35 @@ def test_bad_urdf_input_is_one_line_and_exit_2(tmp_path, capsys, case, words, co
     from bench.scenarios import registry as scenarios
 
     assert robot_scenarios.URDF_SCENARIO not in scenarios.names()  # nothing half-registered
+
+
+# --- the task classes -----------------------------------------------------------------------
+def test_a_scenario_carries_its_task_class():
+    from bench.scenarios.tasks import PoseTask, PositionTask
+
+    plain, posed = make_scenario("transport"), make_scenario("pandas_tray")
+    assert isinstance(plain.motion, PositionTask) and isinstance(posed.motion, PoseTask)
+    t = 0.37
+    # position task: r_d(t) + o_i, and one v_d = dr_d/dt for every arm (eq. 5)
+    want = plain.trajectory.position(t) + np.array(plain.grasp_offsets)
+    np.testing.assert_allclose(plain.motion.targets(t), want)
+    np.testing.assert_allclose(plain.task(t), plain.trajectory.velocity(t))
+    # pose task: the grasp frames M_o(t) G_i, and v_i = (v_o + omega_o x R_o g_i, omega_o)
+    M = posed.pose_path.pose(t)
+    v_o, w = posed.pose_path.twist(t)[:3], posed.pose_path.twist(t)[3:]
+    for i, g in enumerate(posed.grasps):
+        np.testing.assert_allclose(posed.motion.targets(t)[i], (M * g).translation)
+        r = M.rotation @ g.translation
+        np.testing.assert_allclose(posed.task(t)[i], np.concatenate([v_o + np.cross(w, r), w]),
+                                   atol=1e-12)
+    with pytest.raises(ValueError, match="no pose path"):
+        plain.grasp_poses(t)
+
+
+def test_remark_1_lives_in_one_module():
+    from bench.world import limits
+
+    lo, hi = limits.team_bounds([-np.ones(2)], [np.ones(2)], [np.array([0.9, -0.2])],
+                                [-np.ones(2)], [np.ones(2)], c0=2.0)
+    np.testing.assert_allclose(lo[0], [-1.0, -1.0])
+    np.testing.assert_allclose(hi[0], [0.2, 1.0])  # 2 (1 - 0.9) near its upper limit

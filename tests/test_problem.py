@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from solvers.problem import CoopQP, joint_limited_bounds, speed_bounds
+from bench.world.limits import joint_limited_bounds
+from solvers.problem import CoopQP, speed_bounds
 
 
 def _team(ms=(6, 7), n=3, seed=0):

@@ -13,17 +13,19 @@ import importlib
 import inspect
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
 from bench.names import m_label
-from bench.world.poses import PosePath, grasp_poses
+from bench.scenarios.tasks import PoseTask, PositionTask, task_of
+from bench.world.limits import team_bounds
+from bench.world.poses import PosePath
 from bench.world.robots import Arm, inverse_kinematics, puma560, require_joints, serial_arm
 from bench.world.trajectories import CirclePath, SquarePath
-from solvers.problem import CoopQP, joint_limited_bounds, speed_bounds
+from solvers.problem import CoopQP, speed_bounds
 
 Trajectory = SquarePath | CirclePath
 
@@ -144,18 +146,20 @@ class Scenario:
         if not self.joint_limits:
             self._configs(q)
             return self.eta_minus, self.eta_plus
-        pairs = [joint_limited_bounds(lo, hi, qi, arm.lower_limits, arm.upper_limits, self.c0)
-                 for arm, qi, lo, hi in zip(self.arms, self._configs(q), self.eta_minus,
-                                            self.eta_plus, strict=True)]
-        return tuple(p[0] for p in pairs), tuple(p[1] for p in pairs)
+        return team_bounds(self.eta_minus, self.eta_plus, self._configs(q),
+                           [arm.lower_limits for arm in self.arms],
+                           [arm.upper_limits for arm in self.arms], self.c0)
+
+    @cached_property
+    def motion(self) -> PositionTask | PoseTask:
+        """What the team is asked to do (bench.scenarios.tasks): a PoseTask where there is a
+        pose_path, else the paper's PositionTask."""
+        return task_of(self.trajectory, self.grasp_offsets, self.pose_path, self.grasps, self.n)
 
     def task(self, t: float) -> np.ndarray:
-        """The task of QP (5) at t: v_d(t) (n,) = trajectory.velocity(t), or with a pose_path
-        each grasp's v_i (k, n) of a rigid payload (bench.world.poses.grasp_targets)."""
-        if self.pose_path is None:
-            return np.asarray(self.trajectory.velocity(t), dtype=float)
-        points = np.array([g.translation for g in self.grasps])
-        return self.pose_path.targets(t, points, self.n)
+        """The task of QP (5) at t (`motion.velocity`): v_d(t) (n,), or with a pose_path each
+        grasp's v_i (k, n) of a rigid payload."""
+        return self.motion.velocity(t)
 
     def qp(self, q, t: float, v_d=None) -> CoopQP:
         """QP (5) at configurations q and time t: J_i(q_i) (n rows, `Arm.task_jacobian`), the
@@ -167,9 +171,9 @@ class Scenario:
 
     def grasp_poses(self, t: float) -> list[pin.SE3]:
         """Desired end-effector placements M_o(t) G_i (pose tasks only)."""
-        if self.pose_path is None:
+        if isinstance(self.motion, PositionTask):
             raise ValueError(f"scenario {self.name} has no pose path; it tracks positions.")
-        return grasp_poses(self.pose_path.pose(t), list(self.grasps))
+        return self.motion.grasp_poses(t)
 
     def end_effectors(self, q) -> np.ndarray:
         """End-effector positions, (k, 3)."""
@@ -184,17 +188,12 @@ class Scenario:
     def mean_offset(self, t: float) -> np.ndarray:
         """The mean grasp offset at t (world axes): fixed, or turning with a pose_path's
         payload, R_o(t) mean_i g_i; r_r = mean of the end-effectors minus this."""
-        if self.pose_path is None:
-            return np.mean(self.grasp_offsets, axis=0)
-        points = np.array([g.translation for g in self.grasps])
-        return self.pose_path.pose(t).rotation @ points.mean(axis=0)
+        return self.motion.mean_offset(t)
 
     def targets(self, t: float) -> np.ndarray:
         """Desired end-effector positions r_d(t) + offset_i, (k, 3) (with a pose_path, the
         grasp frames' positions: the offsets turn with the payload)."""
-        if self.pose_path is not None:
-            return np.array([M.translation for M in self.grasp_poses(t)])
-        return self.trajectory.position(t) + np.array(self.grasp_offsets)
+        return self.motion.targets(t)
 
 
 def _start_configurations(arms: Sequence[Arm], targets: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -449,6 +448,24 @@ def entry(name: str) -> Entry:
     except (KeyError, TypeError):
         raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(names())}.") \
             from None
+
+
+#: Scenario name -> a cheap check of a team (k, m) it would build, for builders that do not
+#: take any m the plain rule (`_joint_counts`) allows (the real robots' pool).
+TEAM_CHECKS: dict[str, Callable[[int, object], object]] = {}
+
+
+def check_team(name: str, k: int | None = None, m: int | Sequence[int] | None = None) -> None:
+    """Refuse, without building it, a team the scenario could not make: each mistake is the
+    ValueError sentence `make_scenario` would raise minutes into a run."""
+    e = entry(name)
+    if not e.any_team:
+        return
+    k = e.k if k is None else k
+    if name in TEAM_CHECKS:
+        TEAM_CHECKS[name](k, m)
+    elif e.m is not None or m is not None:
+        _joint_counts(k, e.m if m is None else m)
 
 
 def make_scenario(name: str, k: int | None = None, m: int | Sequence[int] | None = None,

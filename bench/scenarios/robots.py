@@ -21,7 +21,14 @@ from bench.world.poses import PosePath, grasp_offsets, grasp_poses
 from bench.world.models import BIMANUAL, ROBOTS
 from bench.world.robots import Arm, from_urdf, inverse_kinematics, load_robot, require_joints
 from bench.names import m_label
-from bench.scenarios.registry import BENCHMARK_PERIOD_S, Entry, Scenario, facing_base, register
+from bench.scenarios.registry import (
+    BENCHMARK_PERIOD_S,
+    TEAM_CHECKS,
+    Entry,
+    Scenario,
+    facing_base,
+    register,
+)
 from bench.world.trajectories import CirclePath, rot_y
 
 #: Arms real_random draws from.
@@ -86,14 +93,36 @@ def _grasp_frames(arms, path: PosePath, points) -> tuple[pin.SE3, ...]:
                  for arm, p in zip(arms, points, strict=True))
 
 
+#: Extra IK starts for a team's first pose when the arm's nominal one fails (a URDF's zero
+#: pose may lie outside its joint limits, as the Panda's does): the middle of the limits,
+#: then seeded draws within them.
+START_TRIES = 8
+
+
+def _starts(arm: Arm, q_start) -> list:
+    """The IK starts to try: `q_start` alone when given (tracking from the last pose), else
+    the nominal pose (None), the middle of the joint limits and START_TRIES - 2 draws."""
+    if q_start is not None:
+        return [q_start]
+    lo, hi = np.asarray(arm.lower_limits, float), np.asarray(arm.upper_limits, float)
+    lo, hi = np.where(np.isfinite(lo), lo, -np.pi), np.where(np.isfinite(hi), hi, np.pi)
+    rng = np.random.default_rng(0)
+    return [None, (lo + hi) / 2] + [rng.uniform(lo, hi) for _ in range(START_TRIES - 2)]
+
+
 def _reach(arm: Arm, target: pin.SE3, n: int, q_start, when: float) -> np.ndarray:
     goal = target if n == 6 else target.translation
-    try:
-        return inverse_kinematics(arm, goal, q_start=q_start, tol_m=1e-11)
-    except ValueError:
-        raise ValueError(f"the task is out of reach of {arm.name} at t = {when:.2f} s "
-                         f"(grasp at {np.round(target.translation, 3).tolist()} m); move the "
-                         f"bases or the path.") from None
+    for start in _starts(arm, q_start):
+        try:
+            return inverse_kinematics(arm, goal, q_start=start, tol_m=1e-11)
+        except ValueError:
+            continue
+    raise ValueError(f"the task is out of reach of {arm.name} at t = {when:.2f} s "
+                     f"(grasp at {np.round(target.translation, 3).tolist()} m, from "
+                     f"{len(_starts(arm, q_start))} IK starts); move the bases or the path "
+                     "(--urdf arms stand 0.6 m from the centre of a 0.2 m circle at z = 0.4 m; "
+                     "an arm that cannot reach it needs a scenario of its own, as in "
+                     "bench/scenarios/robots.py).")
 
 
 @lru_cache(maxsize=64)
@@ -268,6 +297,7 @@ register(Entry("baxter_box", baxter_box, 2, 7, in_grid=False, **_REAL,
 register(Entry("real_random", real_random, 4, None, in_grid=False,  # type: ignore[arg-type]
                ks=(1, 2, 4, 8), **_REAL,
                about="k arms drawn from Panda, UR5, xArm7 carry a turning tray (pose task)"))
+TEAM_CHECKS["real_random"] = lambda k, m: _pool(m, k)  # the pool decides which m exist
 
 
 def pandas_points(eta: float | None = None, speed_scale: float = 1.0,

@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from bench.world import models as robot_models
-from solvers.problem import joint_limited_bounds
+from bench.world.limits import joint_limited_bounds
 
 #: Puma 560 standard DH rows (a [m], alpha [rad], d [m]) of the paper's Table 1; theta offsets 0.
 #: Row 6's d = 0.3 m is the tool.
