@@ -60,6 +60,10 @@ class Row:
     success: bool
     found_disagrees: bool
     feasible: bool
+    #: how far the problem's box can shrink (relative) before it is infeasible (< 0:
+    #: infeasible) and kappa of its free-joint block J_F J_F^T at x* (bench.problems.margin)
+    margin: float
+    kappa_free: float
     duals: str
     host: str
     cpu: str
@@ -110,6 +114,9 @@ SCHEMA = schema_of(Row)
 COLUMNS = SCHEMA.columns
 #: The columns that name a row: one row per (problem, solver, preset, mode).
 KEY = SCHEMA.key
+#: Columns added after committed runs were written: a results file without them reads back
+#: with NaN there (the problem's margin and kappa were not measured).
+LATER = ("margin", "kappa_free")
 #: Columns read back as numbers, integers and booleans.
 FLOATS, INTEGERS, BOOLEANS = SCHEMA.floats, SCHEMA.integers, SCHEMA.booleans
 

@@ -25,6 +25,7 @@ from bench.run import recipes as sets
 from bench.run import store
 from bench.run.executor import Executor, make_executor, sigterm_as_interrupt
 from bench.names import m_label
+from bench.world import models
 from bench.measure.timing import harness_overhead
 
 
@@ -134,9 +135,12 @@ def _open(cfg: plan.GridConfig, names: list[str], specs: list[plan.SetSpec], csv
 def _allowed(cfg: plan.GridConfig, names: list[str], specs: list[plan.SetSpec]
              ) -> dict[str, set[str]]:
     """What this grid writes in the columns that place a row: anything else is another run's."""
-    entries = {s.scenario: scenarios.entry(s.scenario) for s in specs}
+    entries = {s.scenario: scenarios.entry(s.scenario) for s in specs if s.robot is None}
     teams = {(s.scenario, str(entries[s.scenario].k if s.k is None else s.k),
-              m_label(entries[s.scenario].m if s.m is None else s.m)) for s in specs}
+              m_label(entries[s.scenario].m if s.m is None else s.m)) for s in specs
+             if s.robot is None}
+    teams |= {(s.scenario, "1", m_label(len(models.spec(s.robot).joints))) for s in specs
+              if s.robot is not None}  # conditioning sets: one arm of the shipped robot
     return {"solver": set(names), "preset": set(cfg.presets), "mode": set(cfg.modes),
             "scenario": {t[0] for t in teams}, "k": {t[1] for t in teams},
             "m": {t[2] for t in teams}}

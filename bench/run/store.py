@@ -63,7 +63,9 @@ def make_row(problem: str, scenario: str, item, solver_name: str, preset: str, m
         bound_violation=m.bound_violation, status=result.status,
         success=metrics.is_success(result.found, m, preset, feasible, result.status),
         found_disagrees=metrics.found_disagrees(result.found, m, preset, feasible),
-        feasible=feasible, duals=m.duals, host=timing.host, cpu=timing.cpu,
+        feasible=feasible, margin=float(getattr(item, "margin", math.nan)),
+        kappa_free=float(getattr(item, "kappa_free", math.nan)),
+        duals=m.duals, host=timing.host, cpu=timing.cpu,
         reason=reason.replace("\n", " "),
     ).as_dict()
 
