@@ -414,3 +414,27 @@ def test_the_shipped_pandas_own_urdf_is_placed_where_it_reaches(capsys, monkeypa
         assert code == 0, err
     else:
         assert "out of reach of" in one_line(code, err, "problems")
+
+
+# --- signals --------------------------------------------------------------------------------
+TWO_TERMS = """
+import os, signal, sys, time
+from bench.run import executor
+try:
+    with executor.sigterm_as_interrupt():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(30)
+except KeyboardInterrupt:
+    os.kill(os.getpid(), signal.SIGTERM)  # the second kill, during the clean-up
+    time.sleep(0.5)
+    sys.exit(130)
+"""
+
+
+def test_a_second_sigterm_does_not_cut_the_clean_up_short():
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", TWO_TERMS], cwd=Path(__file__).parents[1],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 130, done.stderr  # not -15: the default action of SIGTERM

@@ -32,6 +32,9 @@ TEAMS = (1, 8, 64)
 JOINTS = 6
 PROBLEMS = 3
 REPEATS = 5
+#: Bounds of the sweep: problems per team and arms per team (beyond, a sweep of every solver
+#: at every tolerance would run for days or build QPs that do not fit in memory).
+MAX_COUNT, MAX_TEAM = 100, 1024
 #: Left out of the default sweep for their time (the ODE network, the numpy reference, the
 #: modelling layer, the qpsolvers path); name them to sweep them.
 SLOW = ("dualnet-ode", "dualnet-numpy", "cvxpy")
@@ -83,6 +86,11 @@ def sweep(names: Sequence[str] | None = None, tolerances: Sequence[float] = TOLE
         ValueError: an unknown solver, a tolerance outside (0, 1), or no team or tolerance.
     """
     chosen = default_solvers() if names is None else solvers.check_names(list(names))
+    if not (isinstance(count, int) and 1 <= count <= MAX_COUNT):
+        raise ValueError(f"count must be from 1 to {MAX_COUNT} problems per team, got {count!r}.")
+    big = [k for k in teams if not (isinstance(k, int) and 1 <= k <= MAX_TEAM)]
+    if big:
+        raise ValueError(f"teams must be from 1 to {MAX_TEAM} arms, got {big}.")
     bad = [t for t in tolerances if not 0 < t < 1]
     if bad or not tolerances or not teams:
         raise ValueError(f"tolerances must be numbers in (0, 1) and teams non-empty, got "

@@ -36,6 +36,7 @@ from bench.analysis.plots import (
 from bench.analysis.results import (
     RESIDUALS,
     find_results_csv,
+    incomplete_warnings,
     load_meta,
     load_results,
     time_limit_of,
@@ -323,10 +324,15 @@ def write_report(results_dir: str | Path = "results") -> Path:
         ValueError: no results CSV, or one without the expected columns (named).
     """
     csv_path = find_results_csv(results_dir)
+    for name in ("report.md", "report.html"):  # never written through a link to elsewhere
+        if (csv_path.parent / name).is_symlink():
+            raise ValueError(f"{csv_path.parent / name} is a symlink; the report is written "
+                             "only to a plain file (remove the link).")
     df = load_results(csv_path)
     if df.empty:
         raise ValueError(f"{csv_path} has no result rows; run `dualnet-bench run` first.")
     meta = load_meta(csv_path)
+    df.attrs["warnings"] += incomplete_warnings(meta)
     limit = time_limit_of(meta)
     time_limit_s = limit if limit is not None else DEFAULT_TIME_LIMIT_S
     folder = csv_path.parent

@@ -83,12 +83,27 @@ def save_parquet(items: list[_Item], names: list[str], path: Path) -> None:
                          "`pip install 'dualnet-bench[parquet]'`.") from None
 
 
+def _require_pyarrow() -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("pyarrow") is None:
+        raise ValueError("the Parquet export needs pyarrow: install the extra with "
+                         "`pip install 'dualnet-bench[parquet]'`.")
+
+
 def class_name_for(module_name: str) -> str:
     """The class name qpbenchmark's `load_test_set` looks for in `<module_name>.py`."""
     return module_name.title().replace("_", "")
 
 
 def _check_module_name(module_name: str) -> None:
+    import keyword
+    import sys
+
+    if keyword.iskeyword(module_name) or module_name in sys.stdlib_module_names:
+        raise ValueError(f"module name {module_name!r} is a Python keyword or standard module "
+                         "and could not be imported as the test set; choose another, e.g. "
+                         "'dualnet_bench'.")
     if not _MODULE_NAME.fullmatch(module_name):
         raise ValueError(
             f"module name {module_name!r} is not accepted; use lower-case letters, digits and "
@@ -168,6 +183,7 @@ def export_problem_set(
     if not items:
         raise ValueError("the problem set is empty; there is nothing to export.")
     stems, renamed = _unique_stems([item.name for item in items])
+    _require_pyarrow()  # before any file: a missing extra leaves no partial export
     out = Path(out_dir)
     data = out / "data"
     data.mkdir(parents=True, exist_ok=True)

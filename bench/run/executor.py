@@ -118,14 +118,21 @@ def sigterm_as_interrupt() -> Iterator[None]:
         yield
         return
 
+    got: list[int] = []
+
     def interrupt(signum: int, frame: object) -> None:
+        # the first one ends the run; later ones (a second kill 50 ms on) must not cut the
+        # clean-up short with the default action (exit 143 instead of 130)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        got.append(signum)
         raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
 
     old = signal.signal(signal.SIGTERM, interrupt)
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        if not got:  # once terminated, the process ends as interrupted: SIGTERM stays ignored
+            signal.signal(signal.SIGTERM, old)
 
 
 def make_executor(isolate: bool = False, workers: int | None = None,

@@ -1,0 +1,142 @@
+"""Every command the README and docs/ show in a fenced shell block runs.
+
+The blocks (```sh, ```bash, ```shell, ```console or unlabelled) are read afresh from
+README.md and docs/*.md, so the test follows the README as it changes: each line that starts
+with `dualnet-bench` (or `.venv/bin/dualnet-bench`, after an optional `$ `) runs in this
+process on a tiny grid (every cell the conftest's small set, `shrink` below), in a scratch
+folder where its relative paths land; each `make TARGET` line is checked with `make -n`
+(a dry run: the target exists and its recipe expands); `make bench` is left to the lead.
+"""
+
+from __future__ import annotations
+
+import re
+import shlex
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from bench.cli import main as cli
+
+ROOT = Path(__file__).resolve().parents[1]
+FENCE = re.compile(r"^```(sh|bash|shell|console)?[ \t]*\n(.*?)^```", re.S | re.M)
+PROGRAMS = ("dualnet-bench", ".venv/bin/dualnet-bench")
+#: Flags appended per command (where the example does not give the flag itself) so that the
+#: example runs on a tiny grid: (flag, value or None for a switch).
+SHRINK: dict[str, list[tuple[str, str | None]]] = {
+    "run": [("--count", "2"), ("--repeats", "1"), ("--target-time-s", "0"),
+            ("--solvers", "pinv"), ("--presets", "mid"), ("--modes", "cold")],
+    "precision": [("--count", "1"), ("--k", "1"), ("--solvers", "pinv")],
+    "reproduce": [("--quick", None), ("--solvers", "exact"), ("--periods-ms", "10"),
+                  ("--jobs", "1")],
+    "check": [("--solvers", "pinv")],
+    "problems": [("--count", "2")],
+    "realtime": [("--quick", None)],
+}
+
+
+def documents() -> list[Path]:
+    return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def commands(text: str) -> list[str]:
+    """The command lines of the fenced shell blocks of `text` that start with a program of
+    PROGRAMS or `make` (comments dropped, `\\` continuations joined)."""
+    out = []
+    for block in FENCE.finditer(text):
+        joined = block.group(2).replace("\\\n", " ")
+        for line in joined.splitlines():
+            line = line.strip().removeprefix("$ ").strip()
+            words = shlex.split(line, comments=True) if line else []
+            if words and (words[0] in PROGRAMS or words[0] == "make"):
+                out.append(shlex.join(words))
+    return out
+
+
+def examples() -> list[tuple[str, str]]:
+    found = [(path.relative_to(ROOT).as_posix(), line) for path in documents()
+             if path.is_file() for line in commands(path.read_text(encoding="utf-8"))]
+    return list(dict.fromkeys(found))
+
+
+def test_the_extraction_finds_what_a_block_shows():
+    """Near miss of the runs below: the parser finds commands and skips prose and comments."""
+    text = ("Text `dualnet-bench run` inline.\n\n```sh\n$ dualnet-bench run --quick  # ok\n"
+            "make test\n# dualnet-bench report\npython x.py\n```\n\n```\ndualnet-bench \\\n"
+            "  report results\n```\n\n```python\ndualnet-bench solvers\n```\n")
+    assert commands(text) == ["dualnet-bench run --quick", "make test",
+                              "dualnet-bench report results"]
+
+
+def test_the_documents_show_commands():
+    lines = [line for _, line in examples()]
+    assert any(line.startswith(PROGRAMS) for line in lines), lines
+
+
+def _value(words: list[str], flag: str) -> str | None:
+    for j, word in enumerate(words):
+        if word == flag and j + 1 < len(words):
+            return words[j + 1]
+        if word.startswith(flag + "="):
+            return word.split("=", 1)[1]
+    return None
+
+
+def shrink(words: list[str], scratch: Path) -> list[str]:
+    """The example's arguments (after the program) on a tiny grid, its paths in `scratch`:
+    absolute paths under /tmp move there, a --urdf file that is a placeholder becomes the
+    shipped arm whose frame it names (else the Panda)."""
+    args = [str(scratch / Path(w).name) if w.startswith("/tmp/") else w for w in words]
+    if "--urdf" in args and not Path(_value(args, "--urdf") or "").is_file():
+        from bench.world import models
+
+        frame = _value(args, "--frame")
+        name = next((n for n, s in models.ROBOTS.items() if s.frame == frame), "panda")
+        spec = models.spec(name)
+        args[args.index("--urdf") + 1] = str(models.robots_dir() / spec.urdf)
+        if frame is None:
+            args += ["--frame", spec.frame]
+        else:
+            args[args.index("--frame") + 1] = spec.frame
+    if args and args[0] == "run" and not ({"--scenario", "--quick", "--grid", "--config",
+                                           "--urdf"} & set(args)):
+        args += ["--scenario", "random", "--k", "1"]
+    for flag, value in SHRINK.get(args[0] if args else "", []):
+        if flag not in args and not any(a.startswith(flag + "=") for a in args):
+            args += [flag] if value is None else [flag, value]
+    if args and args[0] == "export" and "--scenario" in args and "--count" not in args:
+        args += ["--count", "2"]
+    return args
+
+
+def _results_for(args: list[str], scratch: Path) -> None:
+    """A `report DIR` example reports the run an earlier example wrote; where none did
+    (examples run one by one), a tiny run writes DIR first."""
+    folder = Path(args[1]) if len(args) > 1 and not args[1].startswith("-") else Path("results")
+    folder = folder if folder.is_absolute() else scratch / folder
+    if not (folder / "results.csv").is_file():
+        tiny = ["run", "--scenario", "random", "--k", "1", "--out", str(folder)]
+        assert cli.main(shrink(tiny, scratch)) == 0
+
+
+@pytest.mark.usefixtures("small_grid")
+@pytest.mark.parametrize("where, line", examples(), ids=lambda v: v)
+def test_the_example_runs(where, line, tmp_path, monkeypatch):
+    words = shlex.split(line)
+    if words[0] == "make":
+        if words[1:2] == ["bench"]:
+            pytest.skip("make bench is the full benchmark (the lead runs it)")
+        done = subprocess.run(["make", "-n", *words[1:]], cwd=ROOT, capture_output=True,
+                              text=True, timeout=60)
+        assert done.returncode == 0, f"{where}: {line}: {done.stderr}"
+        return
+    monkeypatch.chdir(tmp_path)
+    args = shrink(words[1:], tmp_path)
+    if args and args[0] == "report":
+        _results_for(args, tmp_path)
+    try:
+        code = cli.main(args)
+    except SystemExit as exc:  # --help, or argparse refusing the example
+        code = exc.code
+    assert code == 0, f"{where}: `{line}` (run as {shlex.join(args)}) exited {code}"
