@@ -267,12 +267,16 @@ def _kkt(J, v, lo, hi, x, lam, mu, tol, gap_tol):
 
 
 @njit(cache=True)
-def _dual_farkas(J, v, lo, hi, lam, scratch, r, it):
-    """Every CERT_EVERY steps: a Farkas certificate on lam or on J g(-J^T lam) - v."""
-    if it % CERT_EVERY != CERT_EVERY - 1:
-        return False
-    field(J, v, lo, hi, lam, scratch, r)
-    return _farkas(J, v, lo, hi, lam, r, 0, 1)
+def _halt(J, v, lo, hi, lam, scratch, r, it, max_iter, deadline, ts):
+    """A primal-dual module's stop short of the optimum: INFEASIBLE (a Farkas certificate on
+    lam or on J g(-J^T lam) - v, tried every CERT_EVERY steps), MAX_ITER, TIME_LIMIT; or -1."""
+    if it % CERT_EVERY == CERT_EVERY - 1:
+        field(J, v, lo, hi, lam, scratch, r)
+        if _farkas(J, v, lo, hi, lam, r, 0, 1):
+            return INFEASIBLE
+    if it >= max_iter:
+        return MAX_ITER
+    return TIME_LIMIT if _late(it, deadline, ts) else -1
 
 @njit(cache=True)
 def lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts):
@@ -308,13 +312,8 @@ def lvi(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts)
                 field(J, v, lo, hi, lam, dx, r) <= tol and abs(_dot(lam, r)) <= gap_tol:
             code = OPTIMAL
             break
-        if _dual_farkas(J, v, lo, hi, lam, dx, r, it):
-            code = INFEASIBLE
-            break
-        if it >= max_iter:
-            break
-        if _late(it, deadline, ts):
-            code = TIME_LIMIT
+        code = _halt(J, v, lo, hi, lam, dx, r, it, max_iter, deadline, ts)
+        if code >= 0:
             break
         if simple:
             dx[:] = ex
@@ -377,13 +376,8 @@ def sdnn(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, ts
         if _kkt(J, v, lo, hi, x, lam, mu, tol, gap_tol):
             code = OPTIMAL
             break
-        if _dual_farkas(J, v, lo, hi, lam, scratch, r, it):
-            code = INFEASIBLE
-            break
-        if it >= max_iter:
-            break
-        if _late(it, deadline, ts):
-            code = TIME_LIMIT
+        code = _halt(J, v, lo, hi, lam, scratch, r, it, max_iter, deadline, ts)
+        if code >= 0:
             break
         for j in range(m):
             u[j] += step * (min(max(x[j] - u[j], lo[j]), hi[j]) - x[j])

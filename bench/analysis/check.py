@@ -58,6 +58,14 @@ KNOWN_FAILURES = {
         "scipy ODE run ends at max_iter short of tol",
     ("dualnet-ode", "random-k3-m4_6_7-seed0-eta0.1244-0000"):
         "scipy ODE run ends at max_iter short of tol",
+    # first-order networks beside eq. 14 (linear rate): their 2e5-step cap ends short of tol
+    # on the near-singular envelope items, where eq. 14 itself misses (3e6 steps do not reach
+    # 1e-9 either); the momentum network and dual Newton pass them
+    **{(solver, name): "the network's 2e5-step cap ends short of tol (linear rate on a "
+       "near-singular J_F)" for solver in ("lvi-pdnn", "lvi-pdnn-simple", "sdnn")
+       for name in ("envelope-singular5-k5-n3-0004", "envelope-pose64-k64-n6-0006")},
+    **{("sdnn", name): "the network's 2e5-step cap ends short of tol at high" for name in (
+        "envelope-pose6-k6-n6-0003", "envelope-k64-k64-n3-0005")},
 }
 
 #: Solvers whose path reports no infeasibility (only found=False) on an infeasible QP: an
