@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.analysis.realtime import verdict_cells
+from bench.analysis.realtime import closest, verdict_cells
 from bench.analysis.verdict import verdict_table
 from bench.cli.main import main
 from bench.measure.conditions import conditions, conditions_line, contention
@@ -276,7 +276,9 @@ def test_the_verdict_follows_the_cells():
     df.loc[df["solver"] == "daqp", "meet_rate"] = 0.998  # misses 0.2% of its deadlines
     assert list(verdict_table(verdict_cells(df))["solver"]) == ["dualnet"]
     df.loc[df["solver"] == "dualnet", "accurate_share"] = 0.998
-    assert verdict_table(verdict_cells(df)).empty
+    table = verdict_table(verdict_cells(df))
+    assert table.empty
+    assert list(closest(verdict_cells(df), table)["closest"]) == ["daqp"]  # 0.998 beats 0.0
 
 
 # --- the command ------------------------------------------------------------------------------

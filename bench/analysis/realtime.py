@@ -50,6 +50,23 @@ def verdict_cells(df: pd.DataFrame) -> pd.DataFrame:
         "accurate": d["accurate_share"].astype(float) >= 0.999})
 
 
+def closest(cells: pd.DataFrame, table: pd.DataFrame) -> pd.DataFrame:
+    """Per (family, k, period) without a qualifying solver: an accurate solver before an
+    inaccurate one, then the highest meet rate, then the lower p99.9; with its figures."""
+    unmet = set(table.attrs.get("unmet", []))
+    rows = []
+    for key, g in cells.groupby(["family", "k", "period_s"], sort=True):
+        if key not in unmet:
+            continue
+        b = g.sort_values(["accurate", "meet_rate", "p999_s"],
+                          ascending=[False, False, True]).iloc[0]
+        rows.append({"family": key[0], "k": int(key[1]), "T (ms)": f"{key[2] * 1e3:g}",
+                     "closest": b["solver"], "met": f"{b['meet_rate']:.2%}",
+                     "p50 (us)": _us(b["p50_s"]), "p99.9 (us)": _us(b["p999_s"]),
+                     "ticks": int(b["n"])})
+    return pd.DataFrame(rows)
+
+
 def _us(v) -> str:
     return f"{float(v) * 1e6:.1f}" if pd.notna(v) and v != "" else "-"
 
@@ -188,8 +205,20 @@ def _head(meta: dict) -> list[str]:
                  f"{cfg.get('warmup', '?')} warm-up ticks; a cell stops early once its miss "
                  "rate's Wilson lower bound passes 1% (checked every 100 kept ticks from the "
                  "200th; the first cells of the committed run were checked every 1000). Took "
-                 f"{meta.get('wall_s', '?')} s ({meta.get('status', '?')}).")
+                 f"Status: {_took(meta)}.")
+    if cfg.get("argv"):
+        lines.append("Command: `dualnet-bench " + " ".join(cfg["argv"]) + "`.")
     return lines
+
+
+def _took(meta: dict) -> str:
+    """How long the run took, or how far it is (a run still going, or interrupted)."""
+    if meta.get("status") == "finished":
+        total = float(meta.get("wall_s", 0.0)) + float(meta.get("earlier_wall_s", 0.0))
+        return f"{total:.0f} s of measurement, started {meta.get('started')}, finished " \
+               f"{meta.get('finished')}"
+    return f"not finished: started {meta.get('started')}, the cells below are those done " \
+           "so far (`--resume` goes on from them)"
 
 
 def write_report(folder: str | Path) -> list[Path]:
@@ -216,6 +245,11 @@ def write_report(folder: str | Path) -> list[Path]:
 def _blocks(df, meta, table, mark, plots) -> list[tuple]:
     blocks: list[tuple] = [("h1", "Real-time verdict: which solver for my loop")]
     blocks.append(("p", verdict_markdown(table)))
+    near = closest(verdict_cells(df), table)
+    if not near.empty:
+        blocks.append(("p", "**Where no solver qualifies, the closest** (highest share of "
+                       "ticks within the budget at accuracy):"))
+        blocks.append(("table", near))
     blocks += [("p", line) for line in _head(meta)]
     blocks.append(("h2", f"Tails and deadline misses{mark}"))
     blocks.append(("p", "Whole call: what a controller calls each tick: the thin team API "

@@ -9,6 +9,7 @@ team and prints the verdict table for it. Every mistake in the flags is one line
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 from bench.cli.args import UserError, positive_int, str_list
@@ -149,7 +150,8 @@ def cmd_realtime(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         run(args.out, cells, ticks, other, resume=args.resume, workers=args.workers,
             stop_early=not args.no_early_stop, progress=_progress,
-            config={"quick": args.quick})
+            config={"quick": args.quick, "argv": sys.argv[1:] if sys.argv[1:2] == ["realtime"]
+                    else ["realtime"]})
         print(f"measured in {time.perf_counter() - t0:.0f} s")
     for path in write_report(args.out):
         print(f"wrote {path}")
