@@ -16,17 +16,15 @@ from pathlib import Path
 
 from threadpoolctl import threadpool_info, threadpool_limits
 
+from bench.measure.timing import harness_overhead
+from bench.names import m_label
 from bench.run import config as plan
-
-from bench.scenarios import registry as scenarios
-
+from bench.run import meta as meta_json
 from bench.run import recipes as sets
-
 from bench.run import store
 from bench.run.executor import Executor, make_executor, sigterm_as_interrupt
-from bench.names import m_label
+from bench.scenarios import registry as scenarios
 from bench.world import models
-from bench.measure.timing import harness_overhead
 
 
 @dataclass(frozen=True)
@@ -105,7 +103,7 @@ def run(cfg: plan.GridConfig, out: str | os.PathLike, resume: bool = False,
         lock.release()
         gc.unfreeze()
     wall_s = time.perf_counter() - t_start
-    store.finish_meta(meta_path, meta, blas, harness_overhead=overhead,
+    meta_json.finish_meta(meta_path, meta, blas, harness_overhead=overhead,
                       sets=[s.label for s in specs], isolate=isolate,
                       rows=written + skipped, wall_s=wall_s)
     return RunOutput(written, skipped, csv_path, meta_path, wall_s)
@@ -119,7 +117,7 @@ def _open(cfg: plan.GridConfig, names: list[str], specs: list[plan.SetSpec], csv
     rows = store.has_rows(csv_path)
     resumed, done = None, set()
     if resume and rows:
-        resumed = store.check_resume(meta_path, csv_path, cfg)
+        resumed = meta_json.check_resume(meta_path, csv_path, cfg)
         done = store.read_done(csv_path, _allowed(cfg, names, specs))
     elif rows and not force:
         raise ValueError(f"{csv_path} already holds results; add --resume to complete that "
@@ -128,7 +126,7 @@ def _open(cfg: plan.GridConfig, names: list[str], specs: list[plan.SetSpec], csv
         for path in (csv_path, meta_path):
             if os.path.lexists(path):
                 os.replace(path, path.with_name(path.name + ".bak"))
-    meta = store.start_meta(meta_path, cfg, names, resumed)
+    meta = meta_json.start_meta(meta_path, cfg, names, resumed)
     return store.RowWriter(csv_path, resume=bool(resumed), done=done), meta
 
 
