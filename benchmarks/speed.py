@@ -80,6 +80,12 @@ def us(stat: tuple) -> str:
     return f"{stat[0] * 1e6:8.2f} us [{stat[1] * 1e6:.2f}, {stat[2] * 1e6:.2f}]"
 
 
+def row(name: str, ts: np.ndarray, failed: int) -> str:
+    """Median with its interval, and the best call (under load, the nearest to an idle
+    machine's median)."""
+    return f"  {name:32s} {us(interval(ts))}   best {np.min(ts) * 1e6:9.2f} us   failed {failed}"
+
+
 def x_ratio(stat: tuple) -> str:
     return f"{stat[0]:.2f} x [{stat[1]:.2f}, {stat[2]:.2f}]"
 
@@ -150,7 +156,7 @@ def median(times: dict, name: str) -> float:
 def report(title: str, times: dict, contenders: list[Contender]) -> None:
     print(f"\n{title}   (load {os.getloadavg()[0]:.2f} at the end)")
     for c in contenders:
-        print(f"  {c.name:32s} {us(interval(times[c.name]))}   failed {c.failed}")
+        print(row(c.name, times[c.name], c.failed))
     raw = {c.name: median(times, c.name) for c in contenders
            if c.raw and c.failed == 0 and not c.name.startswith(("dualnet", "daqp thin"))}
     full = {c.name: median(times, c.name) for c in contenders
@@ -197,7 +203,7 @@ def big_team(periods: int, tol: float = 1e-6) -> None:
           f"(load {os.getloadavg()[0]:.2f} at the end; threading layer "
           f"{numba.threading_layer()}, OMP_WAIT_POLICY {os.environ.get('OMP_WAIT_POLICY')})")
     for c in cs:
-        print(f"  {c.name:32s} {us(interval(times[c.name]))}   failed {c.failed}")
+        print(row(c.name, times[c.name], c.failed))
     peers = {c.name: median(times, c.name) for c in cs[2:4] if c.failed == 0}
     if peers:
         best = min(peers, key=peers.get)
@@ -216,8 +222,9 @@ def template_k2() -> None:
     times = race(qps, cs, 3, True)
     print(f"\nk = 2 random 7-joint team, warm, mid, 400 periods x 3   "
           f"(load {os.getloadavg()[0]:.2f})")
-    print(f"  dualnet kernel {us(interval(times['dualnet kernel']))}   dualnet solve "
-          f"{us(interval(times['dualnet solve']))} (goal <= 8 us in all)")
+    for c in cs:
+        print(row(c.name, times[c.name], c.failed))
+    print("  goal: dualnet solve <= 8 us in all")
 
 
 def scale(ks: list[int], periods: int) -> None:
