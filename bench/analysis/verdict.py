@@ -18,6 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from bench.analysis import stats
 from bench.analysis.tables import cell, fmt, markdown_rows
 
 __all__ = ["CELL_COLUMNS", "VERDICT_COLUMNS", "grid_cells", "grid_markdown", "grid_verdict",
@@ -229,8 +230,6 @@ def grid_cells(df: pd.DataFrame, period_s: float, budget_frac: float = BUDGET_FR
     median and p99.9 over the problems with the p99.9's cluster-bootstrap interval
     (bench.analysis.stats: sets resampled whole), and `accurate` (success on at least
     `min_rate` of them). The rows of one preset and mode."""
-    from bench.analysis import stats  # the same stage: the cluster bootstrap
-
     frame = df.assign(family=verdict_family(df), call=_call_time(df))
     budget = budget_frac * period_s
     rows = []
