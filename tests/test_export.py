@@ -152,3 +152,19 @@ def test_parquet_test_set_reads_back_pose_tasks(tmp_path: Path) -> None:
     assert list(extra["n"]) == [6, 6, 3, 3, 3]
     np.testing.assert_array_equal(extra["x"][0], items[0].solution)
     assert not extra["feasible"][3] and np.all(np.isnan(extra["x"][3]))
+
+
+def test_each_problem_carries_its_expected_status(tmp_path) -> None:
+    import json
+
+    from bench.problems.agreement import load
+
+    items = [it for it in load() if it.qp.size <= 40][:6]
+    items.append(next(it for it in load() if not it.feasible))
+    out = export_problem_set(items, tmp_path)
+    expected = json.loads((tmp_path / "expected_status.json").read_text())
+    assert [expected[p.stem] for p in out.problems] == [
+        "optimal" if it.feasible else "infeasible" for it in items]
+    src = out.module.read_text()
+    assert "EXPECTED_STATUS" in src and "_chosen_settings" in src
+    compile(src, str(out.module), "exec")

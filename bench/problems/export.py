@@ -2,8 +2,11 @@
 
 Each QP (5) becomes `data/<name>.npz` (P = I, q = 0, A = blockdiag(J_i), b = the stacked v_i,
 the stacked bounds; dense, as `Problem.save` keeps arrays as given), beside `<module>.py`
-(a `qpbenchmark.TestSet`: `qpbenchmark <out>/<module>.py run`) and `solutions.npz` (exact x,
-y, z_box; NaN where infeasible). Beside them, the same QPs as one Parquet file in the layout of
+(a `qpbenchmark.TestSet`: `qpbenchmark <out>/<module>.py run`), `solutions.npz` (exact x,
+y, z_box; NaN where infeasible) and `expected_status.json` ("optimal" or "infeasible" per
+problem). qpbenchmark 2.x has no notion of an infeasible problem: the module extends its success
+rule so that there finding no solution succeeds (its results keep no status) and a claimed one
+fails; and it keeps only the settings a `--settings` run names, which its report needs. Beside them, the same QPs as one Parquet file in the layout of
 qpbenchmark's `ParquetTestSet` (as ik_qpbenchmark ships its IK problems) with its module
 `<module>_parquet.py`.
 """
@@ -31,7 +34,6 @@ _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
 class _Item(Protocol):
     """What export needs of a `bench.problems.generator.ProblemItem`."""
-
     name: str
     qp: CoopQP
     solution: np.ndarray | None
@@ -56,8 +58,11 @@ class Export:
 #: The columns qpbenchmark's ParquetTestSet reads (its ProblemList.KEYS): matrices flattened
 #: row-major (reshaped by the length of q), None for the absent G, h.
 PARQUET_KEYS = ("P", "q", "G", "h", "A", "b", "lb", "ub", "name")
-#: Our columns beside them: where each QP comes from and its exact answer (NaN: infeasible).
-PARQUET_EXTRA = ("k", "n", "m", "feasible", "x", "y", "z_box")
+#: Our columns beside them: where each QP comes from, its expected status and its exact
+#: answer (NaN: infeasible).
+PARQUET_EXTRA = ("k", "n", "m", "feasible", "expected_status", "x", "y", "z_box")
+#: The file beside the module naming each problem's expected status.
+EXPECTED_NAME = "expected_status.json"
 
 
 def save_parquet(items: list[_Item], names: list[str], path: Path) -> None:
@@ -74,6 +79,7 @@ def save_parquet(items: list[_Item], names: list[str], path: Path) -> None:
                      "lb": np.array(qp.lb), "ub": np.array(qp.ub), "name": name,
                      "k": qp.k, "n": qp.n, "m": list(qp.ms),
                      "feasible": item.solution is not None,
+                     "expected_status": expected_status(item),
                      "x": _nan_or(item.solution, qp.size),
                      "y": _nan_or(item.y, qp.k * qp.n), "z_box": _nan_or(item.z_box, qp.size)})
     try:
@@ -105,10 +111,9 @@ def _check_module_name(module_name: str) -> None:
                          "and could not be imported as the test set; choose another, e.g. "
                          "'dualnet_bench'.")
     if not _MODULE_NAME.fullmatch(module_name):
-        raise ValueError(
-            f"module name {module_name!r} is not accepted; use lower-case letters, digits and "
-            "single underscores, starting with a letter (e.g. 'dualnet_bench')."
-        )
+        raise ValueError(f"module name {module_name!r} is not accepted; use lower-case letters, "
+                         "digits and single underscores, starting with a letter (e.g. "
+                         "'dualnet_bench').")
 
 
 def file_stem(name: str) -> str:
@@ -123,9 +128,7 @@ def _unique_stems(names: list[str]) -> tuple[list[str], dict[str, str]]:
     """File stems for `names`, and the renames: a stem already taken (a repeated name, or two
     names that sanitise alike) gets `_2`, `_3`... in set order, since qpbenchmark keys its
     results by problem name."""
-    stems: list[str] = []
-    renamed: dict[str, str] = {}
-    taken: set[str] = set()
+    stems, renamed, taken = [], {}, set()  # type: list[str], dict[str, str], set[str]
     for i, name in enumerate(names):
         stem = base = file_stem(name)
         copy = 1
@@ -141,6 +144,16 @@ def _unique_stems(names: list[str]) -> tuple[list[str], dict[str, str]]:
 
 def _nan_or(value: np.ndarray | None, size: int) -> np.ndarray:
     return np.full(size, np.nan) if value is None else np.asarray(value, dtype=float)
+
+
+def expected_status(item: _Item) -> str:
+    return "optimal" if item.solution is not None else "infeasible"  # of QP (5)
+
+
+def save_expected(items: list[_Item], stems: list[str], path: Path) -> None:
+    """{problem name: expected status} as JSON, in the set's order."""
+    path.write_text(json.dumps({stem: expected_status(item)
+                                for item, stem in zip(items, stems, strict=True)}, indent=1))
 
 
 def save_solutions(items: list[_Item], stems: list[str], path: Path) -> None:
@@ -194,6 +207,7 @@ def export_problem_set(
         paths.append(path)
     solutions = out / "solutions.npz"
     save_solutions(items, stems, solutions)
+    save_expected(items, stems, out / EXPECTED_NAME)
     infeasible = sum(item.solution is None for item in items)
     facts = {"problems": len(items), "infeasible": infeasible, **dict(meta or {})}
     module = out / f"{module_name}.py"
@@ -238,6 +252,7 @@ def test_set_source(
                         tolerances=_tolerances_source(time_limit_s))
     return template.format(
         body=body,
+        shared=_SHARED,
         module=module_name,
         parquet=parquet,
         cls=class_name_for(module_name if parquet is None else f"{module_name}_parquet"),
@@ -265,6 +280,55 @@ _BODY = '''    @property
         self.tolerances = {{
 {tolerances}
         }}
+
+    def define_solver_settings(self) -> None:
+        """qpbenchmark's settings; only the one a `--settings NAME` run names."""
+        super().define_solver_settings()
+        chosen = _chosen_settings(self.solver_settings)
+        if chosen is not None:
+            self.solver_settings = {{chosen: self.solver_settings[chosen]}}
+            self.tolerances = {{chosen: self.tolerances[chosen]}}
+'''
+
+#: Both modules: the expected statuses, the success rule extended to them, the chosen settings.
+_SHARED = '''
+HERE = Path(__file__).resolve().parent
+#: Each problem's expected status ("optimal" or "infeasible"), written by the export.
+EXPECTED_STATUS = json.loads((HERE / "expected_status.json").read_text())
+
+
+def _chosen_settings(known) -> Optional[str]:
+    """The settings named by `--settings NAME` (or `--settings=NAME`) on the command line."""
+    argv = sys.argv[1:]
+    for i, arg in enumerate(argv):
+        if arg == "--settings" and i + 1 < len(argv) and argv[i + 1] in known:
+            return argv[i + 1]
+        if arg.startswith("--settings=") and arg.split("=", 1)[1] in known:
+            return arg.split("=", 1)[1]
+    return None
+
+
+def _scored_as_expected(build):
+    """qpbenchmark's success (found, residuals within tolerance), where a problem expected
+    infeasible succeeds when no solution is found and fails when one is claimed."""
+    def rate(self, primal, dual, gap):
+        kept = self.df
+        infeasible = kept["problem"].map(EXPECTED_STATUS).eq("infeasible")
+        df = kept.copy()
+        correct = infeasible & ~df["found"].astype(bool)
+        df.loc[infeasible, "found"] = correct[infeasible]
+        df.loc[correct, ["primal_residual", "dual_residual", "duality_gap"]] = 0.0
+        self.df = df
+        try:
+            return build(self, primal, dual, gap)
+        finally:
+            self.df = kept
+    rate.expected_status = True
+    return rate
+
+
+if not getattr(Results.build_success_rate_df, "expected_status", False):
+    Results.build_success_rate_df = _scored_as_expected(Results.build_success_rate_df)
 '''
 
 _TEMPLATE = '''#!/usr/bin/env python3
@@ -272,16 +336,20 @@ _TEMPLATE = '''#!/usr/bin/env python3
 
 Run it with `qpbenchmark {module}.py run` (or `python {module}.py run`); add
 `--solver osqp --settings high_accuracy` to run a subset. Results go to results/{module}.csv.
+Problems listed "infeasible" in expected_status.json count as a success when no solution is
+found (qpbenchmark's success rule extended here; qpbenchmark itself has no such notion).
 """
 
+import json
+import sys
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, Optional
 
 import qpbenchmark
 from qpbenchmark import Problem, Tolerance
 from qpbenchmark.benchmark import main
-
-HERE = Path(__file__).resolve().parent
+from qpbenchmark.results import Results
+{shared}
 
 
 class {cls}(qpbenchmark.TestSet):
@@ -306,12 +374,15 @@ Run it with `qpbenchmark {module}_parquet.py run` (or `python {module}_parquet.p
 problems are the rows of {parquet} beside it. Results go to results/{module}_parquet.csv.
 """
 
+import json
+import sys
 from pathlib import Path
+from typing import Optional
 
 from qpbenchmark import ParquetTestSet, Tolerance
 from qpbenchmark.benchmark import main
-
-HERE = Path(__file__).resolve().parent
+from qpbenchmark.results import Results
+{shared}
 
 
 class {cls}(ParquetTestSet):
