@@ -68,11 +68,18 @@ def number_option(owner: str, options: dict[str, Any], key: str, default: float 
 
 def _compiled(kernel: CPUDispatcher, args: tuple) -> Any:
     """The compiled function of `kernel` for the types of `args` (compiled here if new):
-    calling it skips numba's per-call type dispatch."""
-    sig = tuple(numba.typeof(a) for a in args)
-    if sig not in kernel.overloads:
-        kernel.compile(sig)
-    return kernel.overloads[sig].entry_point
+    calling it skips numba's per-call type dispatch. The types are those of every team
+    (C-contiguous float64 arrays, an int64 W), so it is looked up once per kernel."""
+    entry = _ENTRIES.get(kernel)
+    if entry is None:
+        sig = tuple(numba.typeof(a) for a in args)
+        if sig not in kernel.overloads:
+            kernel.compile(sig)
+        entry = _ENTRIES[kernel] = kernel.overloads[sig].entry_point
+    return entry
+
+
+_ENTRIES: dict[CPUDispatcher, Any] = {}
 
 
 class _FamilySpace:
@@ -100,7 +107,7 @@ class _FamilySpace:
             B[stop + slot] = value
         self.limit(solver.time_limit_s)
         t = qp.team
-        self.call = _compiled(solver.kernel, (t.J, t.lower, t.upper, t.targets, B, self.W))
+        self.call = _compiled(type(solver).kernel, (t.J, t.lower, t.upper, t.targets, B, self.W))
 
     def limit(self, seconds: float | None) -> None:
         self.B[team.LIMIT] = seconds or 0.0
