@@ -17,9 +17,6 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from bench.world.poses import PosePath, grasp_offsets, grasp_poses
-from bench.world.models import BIMANUAL, ROBOTS
-from bench.world.robots import Arm, from_urdf, inverse_kinematics, load_robot, require_joints
 from bench.names import m_label
 from bench.scenarios.registry import (
     BENCHMARK_PERIOD_S,
@@ -29,6 +26,9 @@ from bench.scenarios.registry import (
     facing_base,
     register,
 )
+from bench.world.models import BIMANUAL, ROBOTS
+from bench.world.poses import PosePath, grasp_offsets, grasp_poses
+from bench.world.robots import Arm, from_urdf, inverse_kinematics, load_robot, require_joints
 from bench.world.trajectories import CirclePath, rot_y
 
 #: Arms real_random draws from.
