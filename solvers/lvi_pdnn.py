@@ -43,8 +43,9 @@ class LviPdnn(FamilyNet):
     method: ClassVar[int] = fk.LVI
     dual: ClassVar[bool] = False
     simplified: ClassVar[bool] = False
-    #: a linear rate: 1e4-2e5 steps on the stiff grid cells (singular, pandas_tray)
-    slow_subset: ClassVar[int | None] = 5
+    #: a linear rate: its 2e5-step cap (~1 s a call) on every singular item, 1e3-1e5 steps on
+    #: real_random (measured at preset mid)
+    slow_subset: ClassVar[int | None] = 2
     _OWN: ClassVar[tuple[str, ...]] = ("step", "relax", "simplified")
 
     def _parse(self, opts: dict[str, Any]) -> None:

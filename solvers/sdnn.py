@@ -32,6 +32,8 @@ class SimplifiedDualNet(FamilyNet):
     name: ClassVar[str] = "sdnn"
     method: ClassVar[int] = fk.SDNN
     dual: ClassVar[bool] = False
+    #: its 2e5-step cap (~1 s a call) on 8% of real_random's items (measured at preset mid)
+    slow_subset: ClassVar[int | None] = 8
     _OWN: ClassVar[tuple[str, ...]] = ("step",)
 
     def _parse(self, opts: dict[str, Any]) -> None:
