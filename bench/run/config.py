@@ -253,8 +253,9 @@ def _check_kinds(cfg: GridConfig) -> None:
 #: qpsolvers 12-16 s, the numpy network and cvxpy 2-30 ms per call; the others 4-9 s. On the
 #: stiff singular and pandas_tray cells the RK4 network took 92 s with all 20 problems and the
 #: numpy network 69 s with 4 (most of them at the 1 s time limit). Each count is its class's
-#: `slow_subset` (dualnet-ode, dualnet-numpy 2; cvxpy 4; dualnet-parallel, proxsuite-batch,
-#: qpsolvers:quadprog, dualnet-rk4 5; qpsolvers:proxqp, highs, scs 8).
+#: `slow_subset` (dualnet-ode, dualnet-numpy, lvi-pdnn, lvi-pdnn-simple 2; cvxpy 4;
+#: dualnet-parallel, proxsuite-batch, qpsolvers:quadprog, dualnet-rk4 5; qpsolvers:proxqp,
+#: highs, scs, sdnn 8). The LVI networks reach their cap (~1 s a call) on every singular item.
 def slow_subsets() -> dict[str, int]:
     """Problems per cell of each slow solver: the classes' `slow_subset` (solvers.info)."""
     return {n: v for n, v in solvers.traits("slow_subset").items() if v is not None}
