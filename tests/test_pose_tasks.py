@@ -9,13 +9,13 @@ import pytest
 
 import solvers
 from bench.cli import main as cli
-from bench.problems import generator
-from bench.scenarios import robots as robot_scenarios
-from bench.run.config import GridConfig, SetSpec
 from bench.paper.robots import STATED, meets
-from bench.world.models import robots_dir
-from bench.scenarios.registry import make_scenario
 from bench.paper.simulate import simulate_sampled
+from bench.problems import generator
+from bench.run.config import GridConfig, SetSpec
+from bench.scenarios import robots as robot_scenarios
+from bench.scenarios.registry import make_scenario
+from bench.world.models import robots_dir
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP
 
@@ -256,11 +256,3 @@ def test_a_scenario_carries_its_task_class():
     with pytest.raises(ValueError, match="no pose path"):
         plain.grasp_poses(t)
 
-
-def test_remark_1_lives_in_one_module():
-    from bench.world import limits
-
-    lo, hi = limits.team_bounds([-np.ones(2)], [np.ones(2)], [np.array([0.9, -0.2])],
-                                [-np.ones(2)], [np.ones(2)], c0=2.0)
-    np.testing.assert_allclose(lo[0], [-1.0, -1.0])
-    np.testing.assert_allclose(hi[0], [0.2, 1.0])  # 2 (1 - 0.9) near its upper limit

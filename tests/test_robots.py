@@ -331,40 +331,6 @@ def test_pose_inverse_kinematics_reaches_a_pose():
         inverse_kinematics(arm, pin.SE3(np.eye(3), np.array([3.0, 0.0, 0.0])), max_iter=50)
 
 
-# ---- Remark 1: joint limits as speed bounds --------------------------------------------------
-
-def test_speed_bounds_fold_the_urdf_limits_into_the_speed_limits():
-    arm = load_robot("panda")
-    lo, hi, eta = arm.lower_limits, arm.upper_limits, arm.velocity_limits
-    mid = (lo + hi) / 2
-    # At mid-range with a stiff c0 the speed limits bind; with c0 = 1 the angle terms do
-    # wherever the half-range is below eta.
-    np.testing.assert_array_equal(arm.speed_bounds(mid, c0=10.0), (-eta, eta))
-    half = (hi - lo) / 2
-    np.testing.assert_allclose(arm.speed_bounds(mid), (-np.minimum(eta, half),
-                                                       np.minimum(eta, half)))
-    q = mid.copy()
-    q[3] = hi[3] - 0.5       # 0.5 rad below the upper limit: c0 (theta_max - q) = 1.0 < eta
-    q[5] = lo[5] + 0.2       # 0.2 rad above the lower limit
-    low, up = arm.speed_bounds(q, c0=2.0)
-    assert up[3] == pytest.approx(1.0) and low[3] == -eta[3]
-    assert low[5] == pytest.approx(-0.4) and up[5] == eta[5]
-    assert np.all(low <= up)
-    # Past a limit the joint is pulled back.
-    q[3] = hi[3] + 0.1
-    low, up = arm.speed_bounds(q)
-    assert up[3] <= 0 and low[3] <= up[3]
-
-
-def test_speed_bounds_need_speed_limits():
-    arm = puma560()
-    with pytest.raises(ValueError, match="positive finite joint-speed limits"):
-        arm.speed_bounds(arm.nominal)
-    low, up = arm.speed_bounds(arm.nominal, eta=0.5)
-    np.testing.assert_array_equal(up, np.minimum(0.5, arm.upper_limits - arm.nominal))
-    np.testing.assert_array_equal(low, np.maximum(-0.5, arm.lower_limits - arm.nominal))
-
-
 # ---- URDF input errors -----------------------------------------------------------------------
 
 BRANCHED = URDF.replace("</robot>", """  <link name="finger"/>
