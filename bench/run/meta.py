@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import solvers
+from bench.measure.conditions import conditions, contention, load_average
 from bench.measure.timing import cpu_model
 from bench.run.config import GridConfig
 from bench.run.store import _exists, _read_text, write_json
@@ -91,6 +92,7 @@ def start_meta(path: Path, cfg: GridConfig, names: list[str],
         "run_id": old.get("run_id") or uuid.uuid4().hex, "status": "running",
         "started": old.get("started", now), "date": now, "resumes": old.get("resumes", -1) + 1,
         "machine": machine_meta(), "solvers": {n: solver_versions(n) for n in names},
+        "conditions": conditions(), "contention": contention(0.05),
         "config": {**asdict(cfg), "sets": [s.label for s in cfg.sets()]},
         "timing": {"clock": clock.implementation, "resolution_s": clock.resolution,
                    "repeats": asdict(cfg.timing_repeats()), "long_solve_s": cfg.long_solve_s,
@@ -108,6 +110,8 @@ def finish_meta(path: Path, meta: dict[str, Any], blas: list[dict[str, Any]],
     solves saw them (threadpoolctl's info) and `facts` (overhead, rows, wall time...)."""
     return write_json(path, {
         **meta, "status": "finished", "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "conditions": {**meta.get("conditions", {}), "load_after": load_average()},
+        "contention_after": contention(0.05),
         "blas_threads": [{k: v for k, v in lib.items()
                           if k in ("internal_api", "num_threads", "version")} for lib in blas],
         **facts})
