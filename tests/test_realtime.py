@@ -203,6 +203,24 @@ def test_a_run_resumes_cell_by_cell(tmp_path, monkeypatch):
         set(meta["conditions"])
 
 
+def test_a_failing_cell_is_named_and_left_for_a_resume(tmp_path, monkeypatch):
+    real = rt_run.measure_any
+
+    def flaky(job):
+        if job[0].period_s == 2e-3:
+            raise RuntimeError("a worker fell over")
+        return real(job)
+
+    monkeypatch.setattr(rt_run, "PRERUN", 10)
+    monkeypatch.setattr(rt_run, "AUDIT_QPS", 5)
+    monkeypatch.setattr(rt_run, "measure_any", flaky)
+    cells = [Cell(TRANSPORT, "daqp", 1e-3), Cell(TRANSPORT, "daqp", 2e-3)]
+    path = rt_run.run(tmp_path, cells, 20, 10)
+    assert [r["period_s"] for r in csv.DictReader(path.open())] == ["0.001"]
+    failed = json.loads((tmp_path / "meta.json").read_text())["failed_cells"]
+    assert len(failed) == 1 and "a worker fell over" in failed[0]
+
+
 # --- allocations ----------------------------------------------------------------------------
 @numba.njit
 def _allocating(J, lo, hi, V, B, W):

@@ -3,7 +3,7 @@ allocations, from a `dualnet-bench realtime` folder (cells.csv, meta.json).
 
 Writes report.md and report.html (one file, plots inline; `bench.analysis.html`) with a latency
 CDF per team (log time axis, one line per solver, the deadline marked: the CDF is drawn from
-the cell's quantiles p50..p99.9 and maximum, the ticks themselves are not kept) and the
+the cell's quantiles p50..p99.9 and its maximum, drawn at 1/n; the ticks are not kept) and the
 accuracy-at-latency plot per team (closed-loop task error and bound violation against the
 per-tick p99.9, for the fixed-iteration network and the capped solvers).
 """
@@ -132,16 +132,19 @@ def _plot_cdf(df: pd.DataFrame, team: str, path: Path) -> Path:
 
     d = df[(df["team"] == team) & (df["mode"] == "tol")]
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
-    for period, g in d.groupby("period_s"):
-        for _, r in g.iterrows():
+    colours = {name: f"C{i % 10}" for i, name in enumerate(dict.fromkeys(d["solver"]))}
+    for j, (period, g) in enumerate(d.groupby("period_s")):
+        for _, r in g.iterrows():  # the maximum drawn at 1/n, the last tick's share
             xs = [r[f"call_{q}"] for q, _ in _Q] + [r["call_max"]]
-            ys = [p for _, p in _Q] + [1.0]
-            ax.plot(np.array(xs) * 1e6, 1 - np.array(ys) + 1e-6, marker="o", ms=3,
+            ys = [1 - p for _, p in _Q] + [1.0 / max(int(r["n"]), 1)]
+            ax.plot(np.array(xs) * 1e6, ys, marker="o", ms=3, color=colours[r["solver"]],
+                    ls=("-", "--", ":", "-.")[j % 4],
                     label=f"{r['solver']} (T = {period * 1e3:g} ms)")
-        ax.axvline(g["budget_s"].iloc[0] * 1e6, ls="--", color="grey", lw=0.8)
+        ax.axvline(g["budget_s"].iloc[0] * 1e6, ls=("-", "--", ":", "-.")[j % 4],
+                   color="grey", lw=0.8)
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("whole call per tick (us); dashed: the budget")
+    ax.set_xlabel("whole call per tick (us); grey: the budget (line style: the period)")
     ax.set_ylabel("share of ticks slower (1 - CDF)")
     ax.set_title(f"{team}: latency tail")
     ax.legend(fontsize=6)

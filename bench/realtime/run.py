@@ -131,10 +131,16 @@ def _append(fd: int, row: dict) -> None:
 
 
 def _rows(cells: Sequence[Cell], ticks: int, ticks_other: int, workers: int,
-          stop_early: bool) -> Iterator[dict]:
+          stop_early: bool, failed: list[str]) -> Iterator[dict]:
+    """The cells' rows as they finish; a cell that raises is named in `failed` and left
+    out (no row: a resume measures it again)."""
     jobs = [(c, ticks, ticks_other, stop_early) for c in cells]
     if workers <= 1:
-        yield from (measure_any(j) for j in jobs)
+        for job in jobs:
+            try:
+                yield measure_any(job)
+            except Exception as exc:  # one cell's failure loses that cell, not the run
+                failed.append(f"{'/'.join(job[0].key)}: {type(exc).__name__}: {exc}")
         return
     from bench.run.executor import Dask
 
@@ -170,11 +176,11 @@ def run(out: str | os.PathLike, cells: Sequence[Cell], ticks: int, ticks_other: 
         write_json(meta_path, meta)
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW |
                      (os.O_APPEND if done else os.O_TRUNC), 0o644)
-        start = time.perf_counter()
+        start, failed = time.perf_counter(), []
         try:
             if not done:
                 os.write(fd, csv_line(COLUMNS))
-            for row in _rows(todo, ticks, ticks_other, workers, stop_early):
+            for row in _rows(todo, ticks, ticks_other, workers, stop_early, failed):
                 _append(fd, row)
                 if progress:
                     progress(row)
@@ -184,7 +190,7 @@ def run(out: str | os.PathLike, cells: Sequence[Cell], ticks: int, ticks_other: 
         meta["compiled_allocations"] = _compiled(cells)
         write_json(meta_path, {**meta, "status": "finished", "wall_s": round(
             time.perf_counter() - start, 1), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "contention_after": contention()})
+            "contention_after": contention(), "failed_cells": failed})
     finally:
         lock.release()
     return path
