@@ -1,7 +1,9 @@
 """What the project's wrappers cost on top of the backend calls an expert would write by hand.
 
 On the same QPs in one run (random teams of m = 6 arms at k = 1, 8, 64, along their paths), for
-each native wrapper (osqp, proxsuite, proxsuite-modules, clarabel, daqp, cvxpy) next to the raw
+each native wrapper (osqp, proxsuite, proxsuite-modules, proxsuite-batch, clarabel, daqp, cvxpy),
+the network (dualnet: its raw call is its compiled team kernel on the wrapper's own prepared
+buffers) and the qpsolvers paths (raw: `qpsolvers.solve_problem` on the prepared Problem) next to the raw
 backend calls with the same settings (matrices prepared before the clock, one workspace reused,
 only update + solve timed), cold and warm: the median per-call time of the raw call, of the
 wrapper's timed region (`Result.runtime`) and of the whole `solver.solve()` call, each with a
@@ -9,7 +11,9 @@ wrapper's timed region (`Result.runtime`) and of the whole `solver.solve()` call
 shared machine hits both alike; gc is off, BLAS at one thread. Warm: each timed solve follows an
 untimed solve of the QP one period earlier, which both sides start from. Prints, asserts nothing.
 
-Goal per wrapper: its timed region within max(2 us, 10%) of the raw call.
+Goal per wrapper: its timed region within max(2 us, 10%) of the raw call, judged on a 95%
+bootstrap interval of the difference of medians: "met" when its upper end is within the
+allowance, "MISSED" when its lower end is past it, "unclear" otherwise.
 
     .venv/bin/python benchmarks/overhead.py [--k 1 8 64] [--count 20] [--repeats 5]
 """
@@ -33,9 +37,11 @@ from bench.scenarios.registry import random_team
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP
 
-WRAPPERS = ("osqp", "proxsuite", "proxsuite-modules", "clarabel", "daqp", "cvxpy")
-PERIOD_S = 1e-3  # the controller's period between the two QPs of a warm pair
-STRIDE_S = 0.05  # spacing of the pairs along the team's path
+WRAPPERS = ("osqp", "proxsuite", "proxsuite-modules", "proxsuite-batch", "clarabel", "daqp",
+            "cvxpy", "dualnet", "qpsolvers:osqp", "qpsolvers:proxqp", "qpsolvers:clarabel",
+            "qpsolvers:daqp", "qpsolvers:piqp", "qpsolvers:quadprog", "qpsolvers:highs",
+            "qpsolvers:scs")
+PERIOD_S, STRIDE_S = 1e-3, 0.05  # a warm pair's period; spacing of the pairs along the path
 
 
 def pairs(k: int, count: int, seed: int = 0) -> list[tuple[CoopQP, CoopQP]]:
@@ -237,9 +243,70 @@ class RawCVXPY(Raw):
         self.prob.solve(solver=self.backend, warm_start=True, **self.settings)
 
 
+class RawDualNet(Raw):
+    """The compiled team kernel on the wrapper's workspace (cold: lambda 0; warm: its own)."""
+    def __init__(self, solver, qp: CoopQP) -> None:
+        from solvers import _team_kernels as team
+        from solvers.dualnet import _entry
+
+        solver.solve(qp)  # makes the shape's workspace
+        t = qp.team
+        self.net = solver._teams[(t.J.shape, t.ms.data.tobytes())]
+        self.kernel, self.predict = _entry(solver.kernel, qp), team.PREDICT
+
+    def load(self, qp):
+        t = qp.team
+        return t.J, t.lower, t.upper, t.targets
+
+    def call(self, data, warm):
+        net = self.net
+        if not warm:
+            net.lam[:] = 0.0
+            net.B[self.predict] = 0.0
+        self.kernel(*data, net.B, net.W)
+
+
+class RawBatch(Raw):
+    """solve_in_parallel on the wrapper's batch of per-arm ProxQPs (warm: their own state)."""
+    def __init__(self, solver, qp: CoopQP) -> None:
+        from proxsuite import proxqp
+
+        from solvers import proxsuite_batch as pb
+
+        self.pb, self.solve_all, self.threads = pb, proxqp.dense.solve_in_parallel, solver.threads
+        self.batch = solver._batch(qp)
+
+    def load(self, qp):
+        return list(zip(qp.jacobians, qp.targets, qp.lower, qp.upper, strict=True))
+
+    def call(self, data, warm):
+        self.pb._load(self.batch, data, warm)
+        self.solve_all(qps=self.batch.batch, num_threads=self.threads)
+
+
+class RawQpsolvers(Raw):
+    """qpsolvers.solve_problem on the wrapper's prepared Problem; warm: the last x."""
+    def __init__(self, solver, qp: CoopQP) -> None:
+        import qpsolvers
+
+        self.solver, self.solve = solver, qpsolvers.solve_problem
+        self.last = None
+
+    def load(self, qp):
+        from solvers.base import COLD
+
+        return self.solver.prepare(qp, COLD)[0]
+
+    def call(self, data, warm):
+        x0 = self.last.x if warm and self.last is not None else None
+        self.last = self.solve(data, solver=self.solver.backend, initvals=x0,
+                               **self.solver.settings)
+
+
 RAW: dict[str, Callable[..., Raw]] = {
     "osqp": RawOSQP, "proxsuite": RawProxQP, "proxsuite-modules": RawProxQPModules,
-    "clarabel": RawClarabel, "daqp": RawDAQP, "cvxpy": RawCVXPY,
+    "proxsuite-batch": RawBatch, "clarabel": RawClarabel, "daqp": RawDAQP, "cvxpy": RawCVXPY,
+    "dualnet": RawDualNet, **{name: RawQpsolvers for name in WRAPPERS if ":" in name},
 }
 
 
@@ -279,6 +346,18 @@ def median_ci(values: Sequence[float], rng: np.random.Generator,
     return float(np.median(a)), float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))
 
 
+def verdict(raw: Sequence[float], run: Sequence[float], rng: np.random.Generator,
+            draws: int = 2000) -> tuple[str, float, float]:
+    """("met" | "MISSED" | "unclear", lower, upper) of the 95% bootstrap interval of
+    median(run) - median(raw) against the allowance max(2 us, 10% of the raw median)."""
+    a, b = np.asarray(raw), np.asarray(run)
+    diff = (np.median(rng.choice(b, size=(draws, b.size)), axis=1)
+            - np.median(rng.choice(a, size=(draws, a.size)), axis=1))
+    lo, hi = (float(np.percentile(diff, q)) for q in (2.5, 97.5))
+    allowed = max(2e-6, 0.1 * float(np.median(a)))
+    return ("met" if hi <= allowed else "MISSED" if lo > allowed else "unclear"), lo, hi
+
+
 def fmt(stat: tuple[float, float, float]) -> str:
     m, lo, hi = (1e6 * s for s in stat)
     return f"{m:.1f} [{lo:.1f}, {hi:.1f}]"
@@ -296,8 +375,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     rng = np.random.default_rng(0)
     print(f"# wrapper overhead, preset {args.preset}, {args.count} QPs x {args.repeats} repeats "
           f"per cell; {platform.processor() or platform.machine()}, median us [95% CI]")
-    print("| k | mode | solver | raw call | timed region | whole solve() | timed/raw | goal |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| k | mode | solver | raw call | timed region | whole solve() | timed/raw | "
+          "timed - raw [95% CI] | goal max(2 us, 10%) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     with threadpool_limits(1), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for k in args.k:
@@ -310,9 +390,10 @@ def main(argv: Sequence[str] | None = None) -> None:
                     finally:
                         gc.enable()
                     raw, run, call = (median_ci(t[key], rng) for key in ("raw", "runtime", "call"))
-                    ok = run[0] - raw[0] <= max(2e-6, 0.1 * raw[0])
+                    goal, lo, hi = verdict(t["raw"], t["runtime"], rng)
                     print(f"| {k} | {mode} | {name} | {fmt(raw)} | {fmt(run)} | {fmt(call)} | "
-                          f"{run[0] / raw[0]:.3f} | {'met' if ok else 'MISSED'} |", flush=True)
+                          f"{run[0] / raw[0]:.3f} | [{1e6 * lo:.2f}, {1e6 * hi:.2f}] | {goal} |",
+                          flush=True)
 
 
 if __name__ == "__main__":
