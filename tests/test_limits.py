@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from bench.world import limits
-from bench.world.robots import load_robot, puma560
+from bench.world.robots import puma560
+from bench.world.urdf import load_robot
 
 
 def test_speed_bounds_fold_the_urdf_limits_into_the_speed_limits():

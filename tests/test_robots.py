@@ -11,15 +11,12 @@ import pytest
 from bench.world import models as robot_models
 from bench.world.robots import (
     PUMA560_DH,
-    bimanual,
-    catalog,
-    from_urdf,
     inverse_kinematics,
-    load_robot,
     puma560,
     require_joints,
     serial_arm,
 )
+from bench.world.urdf import bimanual, catalog, from_urdf, load_robot
 
 
 def _rot_z(t: float) -> np.ndarray:

@@ -27,7 +27,8 @@ from bench.run import recipes as sets
 from bench.paper import simulate
 from bench.run import store
 from bench.problems.generator import ProblemItem, ProblemSet
-from bench.world.robots import dh_arm, from_urdf, puma560, serial_arm
+from bench.world.robots import dh_arm, puma560, serial_arm
+from bench.world.urdf import from_urdf
 from solvers.base import STATUSES
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP

@@ -196,7 +196,7 @@ def test_the_grid_holds_at_least_20_certified_infeasible_problems(grid_sets):
 # --- conditioning sets and their analysis -----------------------------------------------------
 def test_a_conditioning_set_hits_its_sigma_targets_with_certified_answers():
     from bench.problems import conditioning
-    from bench.world.robots import load_robot
+    from bench.world.urdf import load_robot
 
     ps = cache.generate(cache.SetRecipe("conditioning", 1, None, 0, 1, 0.0, "paper",
                                         robot="panda"))

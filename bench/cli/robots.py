@@ -20,7 +20,7 @@ def _span(lo: float, hi: float) -> str:
 def cmd_robots(args: argparse.Namespace) -> int:
     from bench.analysis.tables import markdown_rows
     from bench.world.models import BIMANUAL, spec
-    from bench.world.robots import catalog
+    from bench.world.urdf import catalog
 
     rows = catalog()
     if args.name is not None:

@@ -26,7 +26,8 @@ from scipy.optimize import minimize
 
 from bench.names import m_label
 from bench.problems.generator import ProblemItem, ProblemSet
-from bench.world.robots import Arm, load_robot
+from bench.world.robots import Arm
+from bench.world.urdf import load_robot
 from solvers.exact import solve_modules
 from solvers.problem import CoopQP
 

@@ -28,8 +28,9 @@ from bench.scenarios.registry import (
 )
 from bench.world.models import BIMANUAL, ROBOTS
 from bench.world.poses import PosePath, grasp_offsets, grasp_poses
-from bench.world.robots import Arm, from_urdf, inverse_kinematics, load_robot, require_joints
+from bench.world.robots import Arm, inverse_kinematics, require_joints
 from bench.world.trajectories import CirclePath, rot_y
+from bench.world.urdf import from_urdf, load_robot
 
 #: Arms real_random draws from.
 RANDOM_POOL = ("panda", "ur5", "xarm7")

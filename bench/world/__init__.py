@@ -1,1 +1,2 @@
-"""The world the QPs come from: robots (Pinocchio, example-robot-data, URDF), trajectories, poses."""
+"""The world the QPs come from: robots (Pinocchio, example-robot-data, URDF), trajectories,
+poses, joint limits."""

@@ -3,7 +3,7 @@
 The package (a cmeel wheel) installs the URDF/SRDF files under
 `<site-packages>/cmeel.prefix/share/example-robot-data/robots`; nothing is fetched at run time
 and only the kinematics are parsed (no meshes are read). This module holds data only; the
-`Arm` objects are built by `bench.world.robots.load_robot`.
+`Arm` objects are built by `bench.world.urdf.load_robot`.
 """
 
 from __future__ import annotations
