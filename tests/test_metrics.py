@@ -248,3 +248,45 @@ def test_sgm_statistic_matches_the_shifted_mean():
 def test_max_kkt_is_the_largest_residual():
     m = metrics.Metrics(1e-9, 3e-9, 2e-9, 0.0, 0.0, 0.0, "solver")
     assert metrics.max_kkt(m) == 3e-9
+
+
+def test_residuals_arm_by_arm_match_qpsolvers_dense_formulas() -> None:
+    import qpsolvers
+
+    from conftest import random_qp
+
+    rng = np.random.default_rng(1)
+    qp = random_qp(rng, ms=(5, 9, 7))
+    x, y, z = rng.normal(size=qp.size), rng.normal(size=qp.k * qp.n), rng.normal(size=qp.size)
+    sol = qpsolvers.Solution(qp.stacked())
+    sol.found, sol.x, sol.y, sol.z, sol.z_box = True, x, y, np.empty(0), z
+    dense = (sol.primal_residual(), sol.dual_residual(), sol.duality_gap())
+    assert np.allclose(metrics.kkt_residuals(qp, x, y, z), dense, rtol=1e-12, atol=1e-12)
+
+
+def test_residuals_of_a_large_team_build_no_stacked_form(monkeypatch) -> None:
+    from solvers.problem import CoopQP
+
+    k, m = 1024, 30
+    rng = np.random.default_rng(0)
+    qp = CoopQP([rng.normal(size=(3, m)) for _ in range(k)], rng.normal(size=3),
+                [-np.ones(m)] * k, [np.ones(m)] * k)
+    for name in ("stacked", "csc"):
+        monkeypatch.setattr(CoopQP, name, lambda *a, **kw: pytest.fail("built a stacked form"))
+    x = np.zeros(qp.size)
+    primal, dual, gap = metrics.kkt_residuals(qp, x, np.zeros(3 * k), np.zeros(qp.size))
+    assert primal == pytest.approx(float(np.max(np.abs(qp.targets))))
+    assert dual == 0.0 and gap == 0.0
+
+
+def test_one_success_rule_for_rows_and_columns() -> None:
+    found = np.array([True, True, True, False, False, True])
+    status = np.array(["optimal", "max_iter", "optimal", "infeasible", "error", "optimal"])
+    res = np.array([1e-10, 1e-10, 1e-10, np.nan, np.nan, 1e-10])
+    bound = np.array([0.0, 0.0, 2e-9, np.nan, np.nan, 0.0])
+    feasible = np.array([True, True, True, False, False, False])
+    mask = metrics.success_rule(found, status, res, res, res, bound, feasible, 1e-9)
+    assert mask.tolist() == [True, False, False, True, False, False]
+    rows = [metrics.success_rule(*(a[i] for a in (found, status, res, res, res, bound,
+                                                    feasible)), 1e-9) for i in range(6)]
+    assert rows == mask.tolist() and all(isinstance(r, bool) for r in rows)

@@ -244,6 +244,11 @@ def judge(name: str, item, judged_qp, result: Result, preset: str, mode: str = "
             return Agreement(name, item.name, True, True, True, err, bound, result.status,
                              reason, kkt, duals=m.duals, **common)
     ok = reason == ""
+    claim = KNOWN_CLAIMS.get((name, item.name, preset))
+    if claim and ok and mode == "cold":
+        ok, reason = False, f"listed as a known wrong claim ({claim}) but agrees now: drop it"
+    elif claim and result.found and not rejected(result):
+        ok, reason = True, f"{claim}; here {reason}"
     known = KNOWN_FAILURES.get((name, item.name))
     if ok and known and preset == "high" and mode == "cold":  # a stale entry hides the next
         ok, reason = False, f"listed as a known failure ({known}) but agrees now: drop it"
