@@ -66,6 +66,20 @@ KNOWN_FAILURES = {
        for name in ("envelope-singular5-k5-n3-0004", "envelope-pose64-k64-n6-0006")},
     **{("sdnn", name): "the network's 2e5-step cap ends short of tol at high" for name in (
         "envelope-pose6-k6-n6-0003", "envelope-k64-k64-n3-0005")},
+    **{(net, "envelope-singular5-k5-n3-0004"): "eq. 14's max_iter is short of tol on an arm "
+       "with sigma_n = 1e-2 sigma_1" for net in ("dualnet", "dualnet-parallel", "dualnet-rk4")},
+    **{(net, "envelope-pose64-k64-n6-0006"): "eq. 14's max_iter is short of tol at high on "
+       "one of 64 n = 6 arms" for net in ("dualnet", "dualnet-parallel", "dualnet-rk4")},
+}
+
+#: (solver, problem, preset) -> why a claimed solution misses there: reported, and excused
+#: at that preset only (cold and warm); stale at `high` cold like KNOWN_FAILURES.
+KNOWN_CLAIMS = {
+    ("osqp", "envelope-singular5-k5-n3-0004", "high"):
+        "OSQP 1.1 reports solved at eps 1e-9 on its scaled problem; unscaled KKT ~7e-7 on an "
+        "arm with sigma_n = 1e-2 sigma_1",
+    ("osqp", "envelope-pose64-k64-n6-0006", "high"):
+        "OSQP 1.1 reports solved at eps 1e-9 on its scaled problem; unscaled KKT ~1.4e-8",
 }
 
 #: Solvers whose path reports no infeasibility (only found=False) on an infeasible QP: an
