@@ -102,8 +102,7 @@ DUALS_OFF = {
 #: timed region) may exceed its median timed region by this factor, or this floor (s), not
 #: both. The floor covers the template's own Python around a microsecond kernel, on a busy
 #: machine; a solve moved into `prepare` or a sleep in `convert` exceeds both.
-UNTIMED_RATIO = 10.0
-UNTIMED_FLOOR_S = 1e-3
+UNTIMED_RATIO, UNTIMED_FLOOR_S = 10.0, 1e-3
 
 
 @dataclass(frozen=True)
