@@ -84,8 +84,10 @@ def _agreement_set() -> list[Problem]:
         items = generator.agreement_set()
     except FileNotFoundError as exc:
         pytest.skip(f"agreement set not committed yet: {exc}")
+    # the scenario part: the drawn envelope teams (k up to 64) are `dualnet-bench check`'s,
+    # with its documented misses (tests/test_check.py)
     return [(item.name, item.qp, item.solution, _degenerate(item.qp, item.solution, item.z_box))
-            for item in items]
+            for item in items if not item.name.startswith("envelope-")]
 
 
 @pytest.fixture(scope="module", params=["random", "agreement"])

@@ -109,6 +109,7 @@ def timed_solve(solver: Solver | Callable[[], Solver], qp: CoopQP,
     solve: list[float] = []
     result = Result.failure("error", "no solve ran")
     peak = math.nan  # no extra solve after a call past the limit
+    warm_up(solver, qp)
     t_start = time.perf_counter()
     while True:
         instance = solver if isinstance(solver, Solver) else solver()
@@ -130,6 +131,27 @@ def timed_solve(solver: Solver | Callable[[], Solver], qp: CoopQP,
             break
     reason = str(result.extras.get("reason", "")) if not result.found else ""
     return Timing(result, runtime, call, prepare, solve, reason, peak)
+
+
+#: Solver classes whose code this process has run once (compiled kernels loaded).
+_WARMED: set[type] = set()
+
+
+def warm_up(solver: Solver | Callable[[], Solver], qp: CoopQP) -> None:
+    """One untimed solve of `qp`, on a fresh instance, the first time this process meets a
+    solver class with a compiled kernel (`kernel`: the network family): its numba cache load
+    then lands before the repeat calibration's wall clock starts, not in the first call (which
+    would leave it one repeat where a peer gets a hundred)."""
+    try:
+        instance = solver() if not isinstance(solver, Solver) else None
+        cls = type(solver) if instance is None else type(instance)
+        if cls in _WARMED or getattr(cls, "kernel", None) is None:
+            return
+        _WARMED.add(cls)
+        probe = instance or cls(solver.tolerance, **solver.options)
+        probe.solve(qp, None)
+    except Exception:  # the timed calls record the fault
+        return
 
 
 def _peak(instance: Solver, qp: CoopQP, warm: Result | None) -> float:
