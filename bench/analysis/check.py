@@ -48,12 +48,9 @@ BASELINES = frozenset({"pinv"})
 #: At `high` cold a listed pair that agrees fails the check (a stale entry would hide the next
 #: regression); at the other presets and warm it may agree.
 KNOWN_FAILURES = {
-    ("qpsolvers:highs", "transport-k2-m6-eta0.06759-0477"):
-        "HiGHS 1.16: model status 'Solve error'",
-    **{("qpsolvers:highs", name): "HiGHS 1.16: model status 'Solve error' (its QP optimum "
-       "misses J x = v by ~5e-5 on these n = 6 pose QPs)" for name in (
-        "pandas_tray-k2-m7-n6-eta0.14-jl-0156", "real_random-k3-m7_6_6-seed0-n6-eta0.132-jl-0000",
-        "real_random-k3-m7_6_6-seed0-n6-eta0.132-jl-0156")},
+    ("qpsolvers:highs", "real_random-k3-m7_6_6-seed0-n6-eta0.1328-jl-0000"):
+        "HiGHS 1.16: model status 'Solve error' (its QP optimum misses J x = v by ~5e-5 on "
+        "these n = 6 pose QPs)",
     ("dualnet-ode", "random-k2-m6-seed0-eta0.131-0351"):
         "scipy ODE run ends at max_iter short of tol",
     ("dualnet-ode", "random-k3-m4_6_7-seed0-eta0.1244-0000"):
