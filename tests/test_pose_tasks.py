@@ -10,7 +10,7 @@ import pytest
 import solvers
 from bench.cli import main as cli
 from bench.paper.robots import STATED, meets
-from bench.paper.simulate import simulate_sampled
+from bench.paper.sampled import simulate_sampled
 from bench.problems import generator
 from bench.run.config import GridConfig, SetSpec
 from bench.scenarios import robots as robot_scenarios

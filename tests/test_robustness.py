@@ -24,7 +24,7 @@ from bench.analysis import report
 from bench.run import runner
 from bench.scenarios import registry as scenarios
 from bench.run import recipes as sets
-from bench.paper import simulate
+from bench.paper import sampled, simulate
 from bench.run import store
 from bench.problems.generator import ProblemItem, ProblemSet
 from bench.world.robots import dh_arm, puma560, serial_arm
@@ -201,7 +201,7 @@ def test_simulate_network_rejects_bad_input(transport, kw, words):
 ])
 def test_simulate_sampled_rejects_bad_input(transport, kw, words):
     with pytest.raises(ValueError) as err:
-        simulate.simulate_sampled(transport, duration_s=0.02, **kw)
+        sampled.simulate_sampled(transport, duration_s=0.02, **kw)
     assert words in str(err.value)
 
 

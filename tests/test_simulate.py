@@ -30,8 +30,9 @@ from bench.paper.reproduce import (
     settled,
     summarize,
 )
+from bench.paper.sampled import simulate_sampled
+from bench.paper.simulate import simulate_network
 from bench.scenarios.registry import paper_tracking, paper_transport
-from bench.paper.simulate import simulate_network, simulate_sampled
 from solvers import available, register, unregister
 from solvers.base import Outcome, Solver
 from solvers.exact import exact_solve

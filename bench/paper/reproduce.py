@@ -21,7 +21,8 @@ import numpy as np
 import pandas as pd
 
 from bench.analysis.tables import fmt, markdown_rows
-from bench.paper.simulate import CONTINUOUS, SimRecord, simulate_network, simulate_sampled
+from bench.paper.sampled import simulate_sampled
+from bench.paper.simulate import CONTINUOUS, SimRecord, simulate_network
 from bench.paper.workers import run_each
 from bench.scenarios.registry import make_scenario
 

@@ -1,10 +1,11 @@
 """Closed-loop simulation of a team of arms on the paper's tasks (Section 5).
 
 `simulate_network` integrates the continuous-time network (eq. 14, its output clipped by g,
-eq. 8) together with the arms' kinematics; `simulate_sampled` lets any registered solver of
-QP (5) drive the arms every control period with zero-order hold. Both return a `SimRecord` of
-numpy arrays. Optional task-space feedback replaces v_d by v_d + K (r_d - r_r); on a pose
-task (a scenario with a pose_path) each arm's v_i by v_i + K e_i, e_i its grasp's pose error.
+eq. 8) together with the arms' kinematics; `bench.paper.sampled.simulate_sampled` lets any
+registered solver of QP (5) drive the arms every control period with zero-order hold, on the
+measures kept here. Both return a `SimRecord` of numpy arrays. Optional task-space feedback
+replaces v_d by v_d + K (r_d - r_r); on a pose task (a scenario with a pose_path) each arm's
+v_i by v_i + K e_i, e_i its grasp's pose error.
 """
 
 from __future__ import annotations
@@ -19,8 +20,6 @@ import numpy as np
 import pinocchio as pin
 from scipy.integrate import solve_ivp
 
-from solvers import make
-from solvers.base import Result, Solver
 from solvers.problem import g
 
 #: What the continuous-time network is called in records and tables.
@@ -69,10 +68,10 @@ class SimRecord:
 # --- helpers ---------------------------------------------------------------------------------
 
 
-def _check_horizon(scenario, duration_s: float | None) -> float:
+def check_horizon(scenario, duration_s: float | None) -> float:
     if not hasattr(scenario, "trajectory") or not hasattr(scenario, "q0"):
-        raise ValueError(f"scenario must be a bench.scenarios.registry.Scenario (see make_scenario), "
-                         f"got {type(scenario).__name__}.")
+        raise ValueError("scenario must be a bench.scenarios.scenario.Scenario (see "
+                         f"make_scenario), got {type(scenario).__name__}.")
     full = float(scenario.trajectory.duration_s)
     if duration_s is None:
         return full
@@ -81,7 +80,7 @@ def _check_horizon(scenario, duration_s: float | None) -> float:
     return float(duration_s)
 
 
-def _corners(scenario, horizon: float) -> tuple[float, ...]:
+def corners(scenario, horizon: float) -> tuple[float, ...]:
     """The trajectory's corners (where v_d jumps) inside (0, horizon)."""
     return tuple(sorted(float(c) for c in getattr(scenario.trajectory, "corners_s", ())
                         if 0.0 < c < horizon))
@@ -89,17 +88,17 @@ def _corners(scenario, horizon: float) -> tuple[float, ...]:
 
 def _segments(scenario, horizon: float) -> list[tuple[float, float]]:
     """[0, horizon] cut at the trajectory's corners."""
-    edges = [0.0, *_corners(scenario, horizon), horizon]
+    edges = [0.0, *corners(scenario, horizon), horizon]
     return [(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
 
 
-def _inside(t: float, a: float, b: float) -> float:
+def inside(t: float, a: float, b: float) -> float:
     """t moved into the open segment (a, b): at its ends the one-sided limit from inside."""
     pad = 1e-9 * max(1.0, b - a)
     return min(max(t, a + pad), b - pad)
 
 
-def _task(scenario, t: float) -> np.ndarray:
+def task_at(scenario, t: float) -> np.ndarray:
     """The task of QP (5) at t: `Scenario.task` (v_d (n,), or per-arm v_i (k, n))."""
     task = getattr(scenario, "task", None)
     return np.asarray(task(t) if task else scenario.trajectory.velocity(t), dtype=float)
@@ -109,12 +108,12 @@ def _posed(scenario) -> bool:
     return getattr(scenario, "pose_path", None) is not None
 
 
-def _command(scenario, t: float, thetas, gain: float) -> np.ndarray:
+def command(scenario, t: float, thetas, gain: float) -> np.ndarray:
     """The arms' targets: the task at t, plus K e with feedback on (e the reference point's
     error; on a pose task each grasp's own pose error, its first n components)."""
     from bench.world.robots import pose_error
 
-    v = _task(scenario, t)
+    v = task_at(scenario, t)
     if not gain:
         return v
     if _posed(scenario):
@@ -144,7 +143,7 @@ def _reference(scenario, ee: np.ndarray, t) -> np.ndarray:
                                        ).reshape(np.shape(ee.mean(axis=-2)))
 
 
-def _bounds_fn(scenario) -> Callable[[Sequence[np.ndarray]], tuple]:
+def bounds_fn(scenario) -> Callable[[Sequence[np.ndarray]], tuple]:
     """q -> (lower, upper); cached when the bounds do not depend on q (no Remark 1)."""
     if getattr(scenario, "joint_limits", False):
         return scenario.bounds
@@ -173,7 +172,7 @@ def _violation(theta_dot: Sequence[np.ndarray], bounds: tuple) -> float:
                      for x, lo_i, hi_i in zip(theta_dot, lo, hi, strict=True)))
 
 
-def _measure(scenario, t: float, thetas, theta_dots, v_d: np.ndarray, bounds) -> tuple:
+def measure(scenario, t: float, thetas, theta_dots, v_d: np.ndarray, bounds) -> tuple:
     """End-effectors, velocity error of the reference point (the mean of the arms' linear
     errors against their targets), bound violation and, on a pose task, the largest rotation
     angle of an end-effector from its grasp frame (NaN otherwise) at one instant."""
@@ -190,7 +189,7 @@ def _measure(scenario, t: float, thetas, theta_dots, v_d: np.ndarray, bounds) ->
     return np.array(ee), verr, _violation(theta_dots, bounds), max(rot, default=np.nan)
 
 
-def _finish(scenario, controller: str, period_s, t, thetas, theta_dots, lams, ee, verr, viol,
+def finish(scenario, controller: str, period_s, t, thetas, theta_dots, lams, ee, verr, viol,
             rot, **extra) -> SimRecord:
     t = np.asarray(t, dtype=float)
     ee = np.asarray(ee, dtype=float)
@@ -232,7 +231,7 @@ class _NetworkODE:
         off = int(ends[-1])
         self.la = [slice(off + self.n * i, off + self.n * (i + 1)) for i in range(self.k)]
         self.size = off + self.n * self.k
-        self.bounds = _bounds_fn(scenario)
+        self.bounds = bounds_fn(scenario)
         self.segment = (0.0, float(scenario.trajectory.duration_s))
         self.nfev = 0
 
@@ -240,8 +239,8 @@ class _NetworkODE:
         return [z[s] for s in self.th], [z[s] for s in self.la]
 
     def command(self, t: float, thetas) -> np.ndarray:
-        """The arms' targets v_i (k, n) (`_command`) inside the current corner-free segment."""
-        return _per_arm(_command(self.sc, _inside(t, *self.segment), thetas, self.gain), self.k)
+        """The arms' targets v_i (k, n) (`command`) inside the current corner-free segment."""
+        return _per_arm(command(self.sc, inside(t, *self.segment), thetas, self.gain), self.k)
 
     def jacobians(self, thetas) -> list[np.ndarray]:
         return [arm.task_jacobian(q, self.n) for arm, q in zip(self.arms, thetas, strict=True)]
@@ -309,7 +308,7 @@ def simulate_network(
     Returns:
         A SimRecord; meta holds nfev (right-hand-side evaluations), njev, nlu, wall_s.
     """
-    horizon = _check_horizon(scenario, duration_s)
+    horizon = check_horizon(scenario, duration_s)
     eps = float(scenario.eps if eps is None else eps)
     if not (np.isfinite(eps) and eps > 0):
         raise ValueError(f"eps must be a positive scaling factor, got {eps}.")
@@ -345,7 +344,7 @@ def simulate_network(
     return _record_network(scenario, ode, np.concatenate(times), np.concatenate(states), eps,
                            dict(stats, wall_s=wall, method=method, rtol=rtol, atol=atol,
                                 eps=eps, feedback_gain=feedback_gain, horizon_s=horizon,
-                                corners_s=_corners(scenario, horizon)))
+                                corners_s=corners(scenario, horizon)))
 
 
 def _final(ode, sol, a, b, method, rtol, atol) -> np.ndarray:
@@ -366,11 +365,11 @@ def _record_network(scenario, ode: _NetworkODE, t, Z, eps, meta) -> SimRecord:
         ode.segment = _segment_of(ti, corners, horizon)
         thetas, lams = ode.split(z)
         _, tds = ode.outputs(thetas, lams)
-        v_d = _task(scenario, _inside(ti, *ode.segment))
-        measured = _measure(scenario, ti, thetas, tds, v_d, ode.bounds(thetas))
+        v_d = task_at(scenario, inside(ti, *ode.segment))
+        measured = measure(scenario, ti, thetas, tds, v_d, ode.bounds(thetas))
         for key, val in zip(rows, (thetas, tds, lams, *measured), strict=True):
             rows[key].append(val)
-    return _finish(scenario, CONTINUOUS, None, t, *rows.values(), meta=meta)
+    return finish(scenario, CONTINUOUS, None, t, *rows.values(), meta=meta)
 
 
 def _segment_of(t: float, corners: Sequence[float], horizon: float) -> tuple[float, float]:
@@ -379,121 +378,3 @@ def _segment_of(t: float, corners: Sequence[float], horizon: float) -> tuple[flo
     idx = int(np.searchsorted(edges, t, side="right")) - 1
     idx = min(max(idx, 0), len(edges) - 2)
     return edges[idx], edges[idx + 1]
-
-
-# --- sampled-data control with any registered solver -----------------------------------------
-
-
-def simulate_sampled(
-    scenario,
-    solver: str | Solver,
-    period_s: float,
-    duration_s: float | None = None,
-    preset: str = "mid",
-    options: dict[str, Any] | None = None,
-    substeps: int | None = None,
-    feedback_gain: float = 0.0,
-    max_wall_s: float | None = None,
-    progress: Callable[[float], None] | None = None,
-) -> SimRecord:
-    """A registered solver as a sampled-data controller with zero-order hold.
-
-    Every `period_s` the QP (5) of the arms' current configuration is solved, warm-started from
-    the last applied Result (which carries the one before in `Result.previous`, so a solver may
-    extrapolate); the joint speeds are held for one period, over which theta integrates
-    exactly. One untimed solve comes first, so compile-on-first-call costs (numba, cvxpy) stay
-    out of the timings. Per period the record keeps the wall time of the whole `solve` call
-    (`call_s`) and the solver's timed region (`runtime_s`, `Result.runtime`). Any finite
-    answer is applied, also one not certified optimal (a real-time controller has nothing
-    better); where a solve returns none the previous speeds are held (counted in
-    meta["failed_steps"]; meta["non_optimal_steps"] counts the others).
-
-    Args:
-        solver: a registry name (made with `preset` and `options`) or a made Solver.
-        period_s: the control period T_s.
-        substeps: measurement points per period; as many as keep them <= 1 ms apart when None.
-        max_wall_s: stop early once this much wall time is spent (meta["horizon_s"] says where).
-        progress: called with the simulated time after each sample (for a progress bar).
-    """
-    horizon = _check_horizon(scenario, duration_s)
-    if not (np.isfinite(period_s) and period_s > 0):
-        raise ValueError(f"period_s must be a positive number of seconds, got {period_s}.")
-    solver_obj = make(solver, preset, **(options or {})) if isinstance(solver, str) else solver
-    name = solver if isinstance(solver, str) else getattr(solver_obj, "name", "?")
-    if substeps is not None and not (isinstance(substeps, int) and substeps >= 1):
-        raise ValueError(f"substeps must be a positive integer, got {substeps!r}.")
-    sub = substeps or max(1, int(round(period_s / 1e-3)))
-    bounds = _bounds_fn(scenario)
-    thetas = [np.array(q, dtype=float) for q in scenario.q0]
-    k = len(thetas)
-    held = [np.zeros_like(q) for q in thetas]
-    warm: Result | None = None
-    rows = {"t": [], "th": [], "td": [], "la": [], "ee": [], "ve": [], "bv": [], "ro": []}
-    step_t, calls, runtimes, status = [], [], [], []
-    failed, has_lam = 0, True
-    n_steps = int(np.floor(horizon / period_s + 1e-9))
-    solver_obj.solve(scenario.qp(thetas, 0.0))  # untimed warm-up (JIT compilation, caches)
-    start = time.perf_counter()
-    for step in range(n_steps):
-        t_k = step * period_s
-        qp = scenario.qp(thetas, t_k, v_d=_command(scenario, t_k, thetas, feedback_gain))
-        t0 = time.perf_counter()
-        res = solver_obj.solve(qp, warm=warm)
-        calls.append(time.perf_counter() - t0)
-        runtimes.append(res.runtime)
-        step_t.append(t_k)
-        status.append(res.status)
-        # a real-time controller applies whatever answer it has (also a max_iter one)
-        if res.x is not None and np.shape(res.x) == (qp.size,) and np.all(np.isfinite(res.x)):
-            held = qp.split(res.x)
-            warm = res
-        else:
-            failed += 1
-        lam = _lambdas(res, k, qp.n)
-        has_lam = has_lam and lam is not None
-        _record_period(scenario, rows, t_k, period_s, sub, thetas, held, lam,
-                       (qp.lower, qp.upper))
-        thetas = [q + period_s * qd for q, qd in zip(thetas, held, strict=True)]
-        if progress is not None:
-            progress(t_k + period_s)
-        if max_wall_s is not None and time.perf_counter() - start > max_wall_s:
-            break
-    reached = len(step_t) * period_s
-    # the last period's end, still under its held speeds
-    v_end = _task(scenario, _inside(reached, reached - period_s, reached))
-    measured = _measure(scenario, reached, thetas, held, v_end, bounds(thetas))
-    rows["t"].append(reached)
-    for key, val in zip(("th", "td", "la", "ee", "ve", "bv", "ro"),
-                        (thetas, held, rows["la"][-1] if rows["la"] else None, *measured),
-                        strict=True):
-        rows[key].append(val)
-    meta = dict(wall_s=time.perf_counter() - start, failed_steps=failed, horizon_s=reached,
-                non_optimal_steps=sum(st != "optimal" for st in status),
-                corners_s=_corners(scenario, horizon),
-                complete=reached >= horizon - 1e-9, preset=preset, options=dict(options or {}),
-                feedback_gain=feedback_gain, substeps=sub)
-    return _finish(scenario, name, float(period_s), rows["t"], rows["th"], rows["td"],
-                   rows["la"] if has_lam else None, rows["ee"], rows["ve"], rows["bv"],
-                   rows["ro"], step_t=np.array(step_t), call_s=np.array(calls),
-                   runtime_s=np.array(runtimes, dtype=float),
-                   step_status=tuple(status), meta=meta)
-
-
-def _lambdas(res: Result, k: int, n: int) -> list[np.ndarray] | None:
-    """Per-arm lambda_i from Result.y (k n,), or None when the solver gave none."""
-    if res.y is None or np.size(res.y) != n * k:
-        return None
-    return list(np.asarray(res.y, dtype=float).reshape(k, n))
-
-
-def _record_period(scenario, rows, t_k, period_s, sub, thetas, held, lam, bounds) -> None:
-    """Measure at `sub` points of one zero-order-hold period (theta moves linearly)."""
-    for j in range(sub):
-        tau = j * period_s / sub
-        t = t_k + tau
-        qs = [q + tau * qd for q, qd in zip(thetas, held, strict=True)]
-        measured = _measure(scenario, t, qs, held, _task(scenario, t), bounds)
-        rows["t"].append(t)
-        for key, val in zip(("th", "td", "la", "ee", "ve", "bv", "ro"),
-                            (qs, held, lam, *measured), strict=True):
-            rows[key].append(val)
