@@ -157,13 +157,9 @@ def accel(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, t
             break
         for a in range(n):
             d[a] = step * _dot(K[a], r)
-        if _farkas(J, v, lo, hi, r, d, it, CERT_EVERY):
-            code = INFEASIBLE
-            break
-        if it >= max_iter:
-            break
-        if _late(it, deadline, ts):
-            code = TIME_LIMIT
+        code = INFEASIBLE if _farkas(J, v, lo, hi, r, d, it, CERT_EVERY) else \
+            _cap(it, max_iter, deadline, ts)
+        if code >= 0:
             break
         turn = 0.0
         for a in range(n):
@@ -207,10 +203,8 @@ def newton(J, v, lo, hi, lam, x, mu, tol, gap_tol, step, max_iter, P, deadline, 
         if worst <= tol and abs(_dot(lam, r)) <= gap_tol:
             code = OPTIMAL
             break
-        if it >= max_iter:
-            break
-        if _late(it, deadline, ts):
-            code = TIME_LIMIT
+        code = _cap(it, max_iter, deadline, ts)
+        if code >= 0:
             break
         H, tr = gram(J, 0.0)
         for j in range(m):
@@ -274,6 +268,12 @@ def _halt(J, v, lo, hi, lam, scratch, r, it, max_iter, deadline, ts):
         field(J, v, lo, hi, lam, scratch, r)
         if _farkas(J, v, lo, hi, lam, r, 0, 1):
             return INFEASIBLE
+    return _cap(it, max_iter, deadline, ts)
+
+
+@njit(cache=True)
+def _cap(it, max_iter, deadline, ts):
+    """MAX_ITER at the cap, TIME_LIMIT past the deadline (looked at every CHUNK steps), or -1."""
     if it >= max_iter:
         return MAX_ITER
     return TIME_LIMIT if _late(it, deadline, ts) else -1
