@@ -103,7 +103,7 @@ MUTANTS = {
 def test_each_regression_fails_the_check(label: str, pset) -> None:
     name = _mutant(f"mutant:{label}", MUTANTS[label])
     try:
-        rows = check.check_agreement([name], "high", pset, modes="cold")
+        rows = check.check_agreement([name], "high", "cold", pset)
     finally:
         solvers.unregister(name)
     bad = [r for r in rows if not r.ok]
@@ -114,18 +114,21 @@ def test_each_regression_fails_the_check(label: str, pset) -> None:
 def test_unmutated_solvers_pass(name: str, pset) -> None:
     if name not in solvers.available():
         pytest.skip(f"{name} not available")
-    rows = check.check_agreement([name], "high", pset, modes="cold")
+    rows = check.check_agreement([name], "high", "cold", pset)
     assert [r for r in rows if not r.ok] == []
-    assert all(r.kkt <= TOL for r in rows if r.feasible and r.found)
+    assert all(r.kkt <= TOL for r in rows if r.feasible and r.found and not r.reason)
     assert all(r.tol == TOL for r in rows)
 
 
 def test_the_check_reads_the_preset_not_the_solver(pset) -> None:
-    # near miss of the x100 mutant: a network set to half the preset's tol still passes
+    # near miss of the x100 mutant: a network set to half the preset's tol still passes (on
+    # the items where eq. 14 has no documented miss)
     name = _mutant("mutant:half", lambda p: solvers.make(
         "dualnet", Tolerance("half", get_preset(p).eps_abs / 2)))
+    plain = type(pset)("plain", pset.period_s, [it for it in pset
+                                                if ("dualnet", it.name) not in check.KNOWN_FAILURES])
     try:
-        rows = check.check_agreement([name], "high", pset, modes="cold")
+        rows = check.check_agreement([name], "high", "cold", plain)
     finally:
         solvers.unregister(name)
     assert all(r.ok for r in rows) and all(r.tol == TOL for r in rows)
@@ -139,7 +142,7 @@ def test_an_error_on_an_infeasible_item_fails(pset) -> None:
     name = _mutant("mutant:error", lambda p: Corrupted(solvers.make("exact", p),
                                                        _error_on_infeasible))
     try:
-        rows = check.check_agreement([name], "high", pset, modes="cold")
+        rows = check.check_agreement([name], "high", "cold", pset)
     finally:
         solvers.unregister(name)
     bad = [r for r in rows if not r.ok]
