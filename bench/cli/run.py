@@ -213,6 +213,8 @@ def add_check(sub: argparse._SubParsersAction) -> None:
                    help="the preset(s) to judge at (default: all)")
     p.add_argument("--warm", action=argparse.BooleanOptionalAction, default=True,
                    help="also solve each item warm after its earlier QPs (default: on)")
+    p.add_argument("--exclude", type=str_list, default=[],
+                   help="comma-separated solver names left out of the default (all)")
     p.add_argument("--jobs", type=positive_int, default=1, metavar="N",
                    help="worker processes sharing the solvers (default: 1)")
     p.set_defaults(func=_cmd_check)
@@ -225,7 +227,13 @@ def _cmd_check(args: argparse.Namespace) -> int:
         raise UserError("--solvers names no solver; give one or more, e.g. --solvers osqp,dualnet.")
     presets = tuple(PRESETS) if args.preset == "all" else (args.preset,)
     modes = ("cold", "warm") if args.warm else ("cold",)
-    rows = check.check_agreement(args.solvers, presets, modes, jobs=args.jobs)
+    names = args.solvers
+    if args.exclude:
+        from solvers import available, check_names
+
+        check_names(args.exclude)
+        names = [n for n in (names or available()) if n not in args.exclude]
+    rows = check.check_agreement(names, presets, modes, jobs=args.jobs)
     for line in check.summary_lines(rows):
         print(line)
     return 1 if check.failures(rows) else 0
@@ -268,6 +276,8 @@ def _cmd_precision(args: argparse.Namespace) -> int:
 
     if args.solvers == []:
         raise UserError("--solvers names no solver; give one or more, e.g. --solvers osqp,dualnet.")
+    if args.k == []:
+        raise UserError("--k names no team size; give one or more, e.g. --k 1,8.")
     kw = {key: v for key, v in (("names", args.solvers), ("teams", args.k),
                                 ("count", args.count)) if v is not None}
     if args.count is not None and args.count > precision.MAX_COUNT:
