@@ -85,10 +85,14 @@ def _problem_sets(args: argparse.Namespace) -> list:
     names = [args.scenario] if args.scenario else scenarios.names(hard=False)
     plain = args.eta is not None or args.speed_scale is not None
     args.count = args.count or 100
+    # the run's bounds and size check (count, seed, team, memory) before any set is built
+    sized = plan.GridConfig(count=args.count, seed=args.seed, period_s=args.period,
+                            cache=False)
     out = []
     for name in names:
         entry = scenarios.entry(name)
         k, m = (args.k, args.m) if entry.any_team else (None, None)
+        sets.check_size(plan.SetSpec(name, k, m), sized)
         if plain:
             kw = {key: v for key, v in (("eta", args.eta), ("speed_scale", args.speed_scale))
                   if v is not None}
@@ -116,7 +120,6 @@ def _eta_text(ps) -> str:
 
 
 def _cmd_problems(args: argparse.Namespace) -> int:
-    from bench.problems import generator
 
     for flag, path in (("--save", args.save), ("--save-agreement", args.save_agreement)):
         if path is not None and not path.endswith(".npz"):  # numpy would append it silently
@@ -170,9 +173,10 @@ def add_export(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from bench.problems import generator
     from bench.problems.export import export_problem_set
 
+    if args.time_limit_s > 3600:  # a solve allowed more than an hour is a typo
+        raise UserError(f"--time-limit-s {args.time_limit_s:g}: at most 3600 s per solve.")
     given = {key: getattr(args, key) for key in ("k", "m", "count", "period_s", "seed")
              if getattr(args, key) is not None}
     if args.named_set:
