@@ -207,7 +207,7 @@ def _head(meta: dict) -> list[str]:
                  f"fits the budget, {cfg.get('ticks_other', '?')} for the others, after "
                  f"{cfg.get('warmup', '?')} warm-up ticks; a cell stops early once its miss "
                  "rate's Wilson lower bound passes 1% (checked every 100 kept ticks from the "
-                 "200th; the first cells of the committed run were checked every 1000). Took "
+                 "200th; the first cells of the committed run were checked every 1000). "
                  f"Status: {_took(meta)}.")
     if cfg.get("argv"):
         lines.append("Command: `dualnet-bench " + " ".join(cfg["argv"]) + "`.")
@@ -217,9 +217,13 @@ def _head(meta: dict) -> list[str]:
 def _took(meta: dict) -> str:
     """How long the run took, or how far it is (a run still going, or interrupted)."""
     if meta.get("status") == "finished":
-        total = float(meta.get("wall_s", 0.0)) + float(meta.get("earlier_wall_s", 0.0))
-        return f"{total:.0f} s of measurement, started {meta.get('started')}, finished " \
-               f"{meta.get('finished')}"
+        last, before = float(meta.get("wall_s", 0.0)), float(meta.get("earlier_wall_s", 0.0))
+        resumed = f", last resumed {meta['resumed']}" if meta.get("resumed") else ""
+        return (f"first started {meta.get('started')}{resumed}, finished "
+                f"{meta.get('finished')}: {last:.0f} s of measurement in the last part"
+                + (f", {before:.0f} s recorded before it" if before else
+                   (" (a part that was stopped records no time: the span from the first "
+                    "start to the finish bounds the whole)" if resumed else "")))
     return f"not finished: started {meta.get('started')}, the cells below are those done " \
            "so far (`--resume` goes on from them)"
 
