@@ -24,6 +24,7 @@ from bench.problems import generator
 from bench.measure import isolate
 from bench.run import config as plan
 from bench.run import runner
+from bench.problems import cache as set_cache
 from bench.run import recipes as sets
 from bench.run import store
 from solvers.base import Result
@@ -622,18 +623,18 @@ def test_a_hung_warm_up_skips_its_job_and_later_ones_wait_one_call(tmp_path, mon
 # --- cached sets ----------------------------------------------------------------------------
 @pytest.fixture
 def cache(tmp_path, monkeypatch):
-    """bench.run.recipes with a fresh cache folder and its real build_set."""
+    """bench.problems.cache with a fresh cache folder, recipes' real build_set."""
     monkeypatch.setenv("DUALNET_BENCH_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(sets, "build_set", REAL_BUILD)
-    return sets
+    return set_cache
 
 
 def _cached(real) -> tuple[plan.GridConfig, plan.SetSpec, Path]:
     config = plan.GridConfig(scenarios=("random",), ks=(1,), ms=(4,), count=3)
     spec = config.sets()[0]
-    real.build_set(spec, config)
-    path = real.cache_dir() / f"{spec.label}-{real.cache_key(real.set_params(spec, config))}.npz"
-    assert path.is_file() and real._digest_path(path).is_file()
+    sets.build_set(spec, config)
+    path = real.cache_path(sets.recipe(spec, config))
+    assert path.is_file() and real.digest_path(path).is_file()
     return config, spec, path
 
 
@@ -647,7 +648,7 @@ def _never_rebuilt(real, monkeypatch):
 def test_a_verified_cache_is_used(cache, monkeypatch):
     config, spec, _ = _cached(cache)
     _never_rebuilt(cache, monkeypatch)
-    assert len(cache.build_set(spec, config)) == 3  # near miss of the refusals below
+    assert len(sets.build_set(spec, config)) == 3  # near miss of the refusals below
 
 
 def _edit_solution(path: Path, digest: bool) -> None:
@@ -656,29 +657,29 @@ def _edit_solution(path: Path, digest: bool) -> None:
              else it for it in pset]
     generator.ProblemSet(pset.scenario, pset.period_s, items, pset.meta).save(path)
     if digest:  # the edit comes with a matching checksum: the KKT re-check still sees it
-        sets._digest_path(path).write_text(sets._sha256(path))
+        set_cache.digest_path(path).write_text(set_cache.sha256(path))
 
 
 @pytest.mark.parametrize("damage", ["edited", "edited with checksum", "no checksum",
                                     "zip bomb", "memory error"])
 def test_a_damaged_cache_is_rebuilt(cache, monkeypatch, damage):
     config, spec, path = _cached(cache)
-    fresh = cache.generate(cache.set_params(spec, config))
+    fresh = cache.generate(sets.recipe(spec, config))
     if damage.startswith("edited"):
         _edit_solution(path, digest=damage.endswith("checksum"))
     elif damage == "no checksum":
-        cache._digest_path(path).unlink()
+        cache.digest_path(path).unlink()
     elif damage == "zip bomb":
         _zip_bomb(path)
-        cache._digest_path(path).write_text(cache._sha256(path))
+        cache.digest_path(path).write_text(cache.sha256(path))
         with pytest.raises(ValueError, match="declares over"):
-            cache.load_cached(path, cache.set_params(spec, config))
+            cache.load_cached(path, sets.recipe(spec, config))
     else:
         def no_memory(p):
             raise MemoryError
 
         monkeypatch.setattr(generator.ProblemSet, "load", no_memory)
-    got = cache.build_set(spec, config)
+    got = sets.build_set(spec, config)
     for a, b in zip(got, fresh, strict=True):
         assert np.array_equal(a.solution, b.solution) if b.feasible else a.solution is None
 

@@ -17,6 +17,7 @@ from bench.measure import memory
 from bench.run import config as plan
 from bench.run import runner
 from bench.scenarios import registry as scenarios
+from bench.problems import cache as set_cache
 from bench.run import recipes as sets
 from bench.run import store
 from bench.run.config import GridConfig, SetSpec
@@ -28,7 +29,7 @@ SCHEMA = (
     "duality_gap", "scenario", "k", "m", "n", "mode", "call_time", "prepare_time", "solve_time",
     "runtime_p95", "repeats", "iterations", "time_eps", "latency", "peak_memory",
     "optimality_gap", "x_error", "bound_violation", "status", "success", "found_disagrees",
-    "feasible", "duals", "host", "cpu", "reason",
+    "feasible", "margin", "kappa_free", "duals", "host", "cpu", "reason",
 )
 
 REAL_BUILD_SET = sets.build_set  # the fixture below replaces it
@@ -37,6 +38,9 @@ REAL_BUILD_SET = sets.build_set  # the fixture below replaces it
 @pytest.fixture(autouse=True)
 def fakes(monkeypatch, doubles):
     monkeypatch.setattr(sets, "build_set", lambda spec, cfg: tiny_set(spec.label, cfg.count))
+    # the tiny sets are 3-joint teams no builder makes: the registry's team check is the
+    # builder's, replaced with it
+    monkeypatch.setattr(scenarios, "check_team", lambda name, k=None, m=None: None)
     yield
 
 
@@ -207,7 +211,7 @@ def test_resume_refuses_a_cut_line_or_another_header(tmp_path):
 
 
 def test_default_grid_and_sweeps():
-    labels = [s.label for s in GridConfig().sets()]
+    labels = [s.label for s in GridConfig().sets() if not s.infeasible]
     fixed = [n for n in scenarios.names(in_grid=True) if not scenarios.entry(n).any_team]
     assert labels[:2] == ["transport", "tracking"]
     assert {"singular", "pandas_tray"} <= set(fixed)  # the hard and the real-robot cells
@@ -269,16 +273,16 @@ def test_check_agreement_passes_and_flags_disagreement(monkeypatch, capsys):
     assert "names no solver" in capsys.readouterr().err
 
 
-def test_set_params_follow_the_registry():
-    default = sets.set_params(SetSpec("transport"), GridConfig())
-    assert default["kind"] == "benchmark" and default["period_s"] == 0.05
-    paper = sets.set_params(SetSpec("transport"), GridConfig(paper_bounds=True))
-    assert paper["kind"] == "plain" and paper["period_s"] == 0.01
-    singular = sets.set_params(SetSpec("singular"), GridConfig())
-    assert singular["kind"] == "plain" and singular["span_s"] == 0.2
+def test_recipes_follow_the_registry():
+    default = sets.recipe(SetSpec("transport"), GridConfig())
+    assert default.bounds == "benchmark" and default.period_s == 0.05 and default.budget == 0.5
+    paper = sets.recipe(SetSpec("transport"), GridConfig(paper_bounds=True))
+    assert paper.bounds == "paper" and paper.period_s == 0.01 and paper.budget is None
+    singular = sets.recipe(SetSpec("singular"), GridConfig())
+    assert singular.bounds == "paper" and singular.span_s == 0.2 and singular.budget == 0.5
     assert sets.span_count("singular") == 21 and sets.span_count("transport") is None
     with pytest.raises(ValueError, match="singular set spans at most"):
-        sets.generate(sets.set_params(SetSpec("singular"), GridConfig(count=40)))
+        set_cache.generate(sets.recipe(SetSpec("singular"), GridConfig(count=40)))
     with pytest.raises(ValueError, match="period_s"):
         GridConfig(period_s=-1.0)
 
@@ -287,11 +291,11 @@ def test_build_set_caches_by_parameters(tmp_path, monkeypatch):
     monkeypatch.setenv("DUALNET_BENCH_CACHE", str(tmp_path))
     built = []
 
-    def generate(params):
-        built.append(params)
-        return tiny_set(f"{params['scenario']}-{params['count']}", params["count"])
+    def generate(recipe):
+        built.append(recipe)
+        return tiny_set(f"{recipe.scenario}-{recipe.count}", recipe.count)
 
-    monkeypatch.setattr(sets, "generate", generate)
+    monkeypatch.setattr(set_cache, "generate", generate)
     spec = SetSpec("random", 2, 6)
     first = REAL_BUILD_SET(spec, GridConfig(count=2))
     again = REAL_BUILD_SET(spec, GridConfig(count=2))
