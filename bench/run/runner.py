@@ -1,4 +1,4 @@
-"""A benchmark run: plan (bench.run.config) -> executor (bench.run.executor) -> store (bench.run.store).
+"""A benchmark run: config (bench.run.config) -> executor (bench.run.executor) -> store.
 
 Rows are appended as they finish, one whole line per write, so an interrupted run loses no
 finished row and `resume=True` skips the rows already there; a run never truncates rows it was
@@ -55,25 +55,8 @@ def run(cfg: plan.GridConfig, out: str | os.PathLike, resume: bool = False,
     SIGTERM ends the run as Ctrl-C does (KeyboardInterrupt): finished rows stay, lock released.
     """
     t_start = time.perf_counter()
-    try:
-        names = cfg.solver_names()
-        specs = cfg.sets()
-        for spec in specs:
-            sets.check_size(spec, cfg)
-        out = store.results_dir(out)
-        csv_path, meta_path = out / store.CSV_NAME, out / store.META_NAME
-        lock = store.ResultsLock(csv_path)
-    except BaseException:
-        if executor is not None:
-            executor.close()
-        raise
-    try:
-        writer, meta = _open(cfg, names, specs, csv_path, meta_path, resume, force)
-    except BaseException:
-        lock.release()
-        if executor is not None:
-            executor.close()
-        raise
+    names, specs, csv_path, meta_path, lock, writer, meta = _hold(cfg, out, executor, resume,
+                                                                  force)
     skipped, written, first_qps = len(writer.done), 0, []
     if on_start:
         on_start(len(specs) * len(names) * len(cfg.presets) * len(cfg.modes))
@@ -104,9 +87,36 @@ def run(cfg: plan.GridConfig, out: str | os.PathLike, resume: bool = False,
         gc.unfreeze()
     wall_s = time.perf_counter() - t_start
     meta_json.finish_meta(meta_path, meta, blas, harness_overhead=overhead,
-                      sets=[s.label for s in specs], isolate=isolate,
-                      rows=written + skipped, wall_s=wall_s)
+                          sets=[s.label for s in specs], isolate=isolate,
+                          rows=written + skipped, wall_s=wall_s)
     return RunOutput(written, skipped, csv_path, meta_path, wall_s)
+
+
+def _hold(cfg: plan.GridConfig, out: str | os.PathLike, executor: Executor | None,
+          resume: bool, force: bool) -> tuple:
+    """Everything checked before any file is opened (the grid, its sizes, the folder), then the
+    folder's lock, the writer and the meta: (names, specs, csv_path, meta_path, lock, writer,
+    meta). On any failure the lock is released and the executor closed."""
+    try:
+        names = cfg.solver_names()
+        specs = cfg.sets()
+        for spec in specs:
+            sets.check_size(spec, cfg)
+        out = store.results_dir(out)
+        csv_path, meta_path = out / store.CSV_NAME, out / store.META_NAME
+        lock = store.ResultsLock(csv_path)
+    except BaseException:
+        if executor is not None:
+            executor.close()
+        raise
+    try:
+        writer, meta = _open(cfg, names, specs, csv_path, meta_path, resume, force)
+    except BaseException:
+        lock.release()
+        if executor is not None:
+            executor.close()
+        raise
+    return names, specs, csv_path, meta_path, lock, writer, meta
 
 
 def _open(cfg: plan.GridConfig, names: list[str], specs: list[plan.SetSpec], csv_path: Path,
