@@ -56,6 +56,8 @@ def simulate_sampled(
         max_wall_s: stop early once this much wall time is spent (meta["horizon_s"] says where).
         progress: called with the simulated time after each sample (for a progress bar).
     """
+    # Over 60 lines: one control loop whose state (configurations, held answer, warm start,
+    # clock, counters) lives across periods; split, every piece would take and return it all.
     horizon = check_horizon(scenario, duration_s)
     if not (np.isfinite(period_s) and period_s > 0):
         raise ValueError(f"period_s must be a positive number of seconds, got {period_s}.")

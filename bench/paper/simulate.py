@@ -308,6 +308,8 @@ def simulate_network(
     Returns:
         A SimRecord; meta holds nfev (right-hand-side evaluations), njev, nlu, wall_s.
     """
+    # Over 60 lines (62): the argument checks and the segment-by-segment integration share
+    # the ODE state; the record is built apart (_record_network).
     horizon = check_horizon(scenario, duration_s)
     eps = float(scenario.eps if eps is None else eps)
     if not (np.isfinite(eps) and eps > 0):
