@@ -15,7 +15,8 @@ from bench.analysis.realtime import closest, verdict_cells
 from bench.analysis.verdict import verdict_table
 from bench.cli.main import main
 from bench.measure.conditions import conditions, conditions_line, contention
-from bench.realtime import alloc, run as rt_run, stats
+from bench.realtime import alloc, stats
+from bench.realtime import run as rt_run
 from bench.realtime.cells import Cell, check_budget_frac, check_period, plan
 from bench.realtime.loop import run_ticks, summarize
 from bench.realtime.teams import Plant, TeamSpec, parse_team

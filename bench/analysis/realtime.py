@@ -277,8 +277,8 @@ def _blocks(df, meta, table, mark, plots) -> list[tuple]:
     fixed = fixed_table(df)
     blocks.append(("table", fixed))
     over = sorted(set(fixed.loc[fixed["honours the cap"] != "yes", "controller"]))
-    blocks.append(("p", "Own timed region over the budget in more than 1% of ticks, on at least one team, despite "
-                   "the cap: "
+    blocks.append(("p", "Own timed region over the budget in more than 1% of ticks, on at "
+                   "least one team, despite the cap: "
                    + (", ".join(over) if over else "none") + "."))
     blocks.append(("h2", "Allocations"))
     blocks.append(("p", "alloc/tick (in the tails table): bytes Python's allocator holds at "

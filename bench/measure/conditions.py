@@ -112,9 +112,9 @@ def conditions_line(meta: dict[str, Any]) -> str:
     """The conditions as one line for the top of a report or the terminal."""
     th = meta.get("threads", {})
     before, after = meta.get("load_before"), meta.get("load_after")
+    gc_on = "on" if meta.get("gc", {}).get("enabled") else "off"
     return (f"{meta.get('cpu')}, {meta.get('cores')} cores, governor "
             f"{meta.get('governor') or 'unreadable'}; load {before and before[0]} before, "
             f"{after and after[0]} after; OMP_NUM_THREADS={th.get('OMP_NUM_THREADS')}, "
             f"OMP_WAIT_POLICY={th.get('OMP_WAIT_POLICY')}, numba threads "
-            f"{meta.get('numba_threads')}; GC {'on' if meta.get('gc', {}).get('enabled') else 'off'}"
-            f"; Python {meta.get('python')}")
+            f"{meta.get('numba_threads')}; GC {gc_on}; Python {meta.get('python')}")
