@@ -426,19 +426,29 @@ class NoLock:
         pass
 
 
-def _hold(take, csv_path: Path, marker: Path, go: float) -> None:
-    """Child: take the lock at `go`; exit 7 if another holder is inside at the same time."""
-    while time.time() < go:
-        time.sleep(0.0005)
+def _hold(take, csv_path: Path, marker: Path, start, tried) -> None:
+    """Child: take the lock once all six are ready (`start`, a barrier); exit 7 if another
+    holder is inside at the same time. A holder stays inside until every child has tried
+    (`tried` counts them), so holders overlap whatever the machine's load: no clock decides."""
+    start.wait(60)
     try:
         lock = take(csv_path)
     except ValueError:
+        with tried.get_lock():
+            tried.value += 1
         os._exit(0)
     try:
         fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
     except FileExistsError:
+        with tried.get_lock():
+            tried.value += 1
         os._exit(7)
-    time.sleep(0.05)
+    with tried.get_lock():
+        tried.value += 1
+    for _ in range(60_000):  # until the others have tried (bounded: a lost child ends it)
+        if tried.value >= 6:
+            break
+        time.sleep(0.001)
     os.close(fd)
     os.unlink(marker)
     lock.release()
@@ -446,7 +456,7 @@ def _hold(take, csv_path: Path, marker: Path, go: float) -> None:
 
 
 def contend(tmp_path: Path, take, trials: int, stale: bool) -> list[int]:
-    """Exit codes of 6 forked processes taking the lock at one instant, over `trials`."""
+    """Exit codes of 6 forked processes taking the lock together, over `trials`."""
     import multiprocessing as mp
 
     ctx = mp.get_context("fork")
@@ -458,13 +468,13 @@ def contend(tmp_path: Path, take, trials: int, stale: bool) -> list[int]:
             dead = subprocess.Popen(["true"])
             dead.wait()
             Path(str(csv_path) + ".lock").write_text(f"{os.uname().nodename} {dead.pid}\n")
-        go = time.time() + 0.2
-        procs = [ctx.Process(target=_hold, args=(take, csv_path, csv_path.parent / "held", go))
-                 for _ in range(6)]
+        start, tried = ctx.Barrier(6), ctx.Value("i", 0)
+        procs = [ctx.Process(target=_hold, args=(take, csv_path, csv_path.parent / "held",
+                                                 start, tried)) for _ in range(6)]
         for proc in procs:
             proc.start()
         for proc in procs:
-            proc.join(10)
+            proc.join(120)
         codes += [proc.exitcode for proc in procs]
     return codes
 
