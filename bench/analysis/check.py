@@ -48,9 +48,9 @@ BASELINES = frozenset({"pinv"})
 #: At `high` cold a listed pair that agrees fails the check (a stale entry would hide the next
 #: regression); at the other presets and warm it may agree.
 KNOWN_FAILURES = {
-    ("qpsolvers:highs", "real_random-k3-m7_6_6-seed0-n6-eta0.1328-jl-0000"):
-        "HiGHS 1.16: model status 'Solve error' (its QP optimum misses J x = v by ~5e-5 on "
-        "these n = 6 pose QPs)",
+    **{("qpsolvers:highs", f"real_random-k3-m7_6_6-seed0-n6-eta0.1328-jl-{t}"):
+       "HiGHS 1.16: model status 'Solve error' (its QP optimum misses J x = v by ~5e-5 on "
+       "these n = 6 pose QPs)" for t in ("0000", "0157")},
     ("dualnet-ode", "random-k2-m6-seed0-eta0.131-0351"):
         "scipy ODE run ends at max_iter short of tol",
     ("dualnet-ode", "random-k3-m4_6_7-seed0-eta0.1244-0000"):
@@ -75,6 +75,9 @@ KNOWN_CLAIMS = {
     ("osqp", "envelope-singular5-k5-n3-0004", "high"):
         "OSQP 1.1 reports solved at eps 1e-9 on its scaled problem; unscaled KKT ~7e-7 on an "
         "arm with sigma_n = 1e-2 sigma_1",
+    ("qpsolvers:scs", "envelope-singular5-k5-n3-0004", "high"):
+        "SCS 3.3 reports solved; KKT 1.02e-9 against 1e-9 on an arm with sigma_n = 1e-2 "
+        "sigma_1",
     ("osqp", "envelope-pose64-k64-n6-0006", "high"):
         "OSQP 1.1 reports solved at eps 1e-9 on its scaled problem; unscaled KKT ~1.4e-8",
 }
