@@ -346,7 +346,7 @@ def x_tolerance(qp: CoopQP, x_star: np.ndarray, tol: float,
     d_j is read from `x`; without it, from x* (the bound for an answer on x*'s active set).
     The network (eq. 14) stops at |J_i theta_dot_i - v_d|_inf <= tol with r_d = 0: covered.
     """
-    y_star, zeta = recover_duals(qp, x_star, tol)
+    y_star, zeta = _reference_duals(qp, x_star, tol)
     budget = tol * (1.0 + float(np.sum(np.abs(y_star))) + float(np.sum(np.abs(x_star))))
     worst = 0.0
     xs_arm = qp.split(x) if x is not None else [None] * qp.k
@@ -360,6 +360,22 @@ def x_tolerance(qp: CoopQP, x_star: np.ndarray, tol: float,
         base = float(tol * np.sqrt(m) + (tol * np.sqrt(n) + rounding) / sigma)
         worst = max(worst, _arm_bound(J, xs, zi, xi, lo, hi, sigma, base, budget, tol))
     return worst
+
+
+_REFERENCE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _reference_duals(qp: CoopQP, x_star: np.ndarray, tol: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """`recover_duals` at the reference x*, computed once per (QP data, x*, tol): every
+    solver judged on one item shares them (they depend on the item alone)."""
+    key = (tol, x_star.tobytes(), qp.v_d.tobytes(), *(J.tobytes() for J in qp.jacobians),
+           *(b.tobytes() for b in qp.lower), *(b.tobytes() for b in qp.upper))
+    if key not in _REFERENCE:
+        if len(_REFERENCE) >= 128:
+            _REFERENCE.clear()
+        _REFERENCE[key] = recover_duals(qp, x_star, tol)
+    return _REFERENCE[key]
 
 
 def _arm_bound(J: np.ndarray, xs: np.ndarray, zeta: np.ndarray, x: np.ndarray | None,
@@ -391,12 +407,13 @@ def _arm_bound(J: np.ndarray, xs: np.ndarray, zeta: np.ndarray, x: np.ndarray | 
 
 def _split_slack(d: np.ndarray, c: np.ndarray, budget: float) -> float:
     """min over thresholds t of G / t + sum_j c_j max{d_j,side < t}: multipliers on sides at
-    distance >= t join the linear term, the others move their bound (x_tolerance)."""
-    ts = np.unique(d[d > 0])
+    distance >= t join the linear term, the others move their bound (x_tolerance). Every
+    threshold at once, as one (thresholds, sides, joints) array."""
     best = float(np.sum(c * d.max(axis=0)))  # t = inf: every multiplier moves its bound
-    for t in ts:
-        below = np.where(d < t, d, 0.0).max(axis=0)
-        best = min(best, budget / t + float(np.sum(c * below)))
+    ts = np.unique(d[d > 0])
+    if ts.size:
+        below = np.where(d[None] < ts[:, None, None], d[None], 0.0).max(axis=1)
+        best = min(best, float(np.min(budget / ts + below @ c)))
     return best
 
 
