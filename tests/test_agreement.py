@@ -1,8 +1,8 @@
 """Solution agreement of every registered QP solver with the exact reference.
 
 Problems: random teams built here (several k, m and n; heterogeneous m; bounds inactive,
-active, and infeasible v_d) and, once it is committed, the fixed `agreement_set()` of
-bench/problems/generator.py. The network solvers ("dualnet*") are tested to their own tolerance in
+active, and infeasible v_d) and the scenario part of the committed agreement set
+(`bench.problems.agreement.load()`). The network solvers ("dualnet*") are tested to their own tolerance in
 their own tests; "exact" is the reference; "pinv" is checked for what it claims.
 
 - `high`: found, and |x - x*|_inf <= 1e-6. Where x* is degenerate (a joint at its bound with
@@ -34,6 +34,7 @@ import pytest
 import solvers
 from bench.analysis import check
 from bench.measure.metrics import evaluate, x_tolerance
+from bench.problems import agreement
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP
 
@@ -77,13 +78,7 @@ def _random_set() -> list[Problem]:
 
 
 def _agreement_set() -> list[Problem]:
-    generator = pytest.importorskip("bench.problems.generator")
-    if not hasattr(generator, "agreement_set"):
-        pytest.skip("bench.problems.generator has no agreement_set() yet")
-    try:
-        items = generator.agreement_set()
-    except FileNotFoundError as exc:
-        pytest.skip(f"agreement set not committed yet: {exc}")
+    items = agreement.load()
     # the scenario part: the drawn envelope teams (k up to 64) are `dualnet-bench check`'s,
     # with its documented misses (tests/test_check.py)
     return [(item.name, item.qp, item.solution, _degenerate(item.qp, item.solution, item.z_box))

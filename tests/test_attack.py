@@ -19,14 +19,12 @@ from conftest import Exact, exact_answer
 
 import solvers
 from bench.cli import main as cli
-from bench.run import executor
-from bench.problems import generator
 from bench.measure import isolate
-from bench.run import config as plan
-from bench.run import runner
 from bench.problems import cache as set_cache
+from bench.problems import generator
+from bench.run import config as plan
+from bench.run import executor, runner, store
 from bench.run import recipes as sets
-from bench.run import store
 from solvers.base import Result
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,7 +11,7 @@ import pytest
 
 import solvers
 from bench.measure import metrics
-from bench.problems.generator import agreement_set
+from bench.problems.agreement import load as agreement_set
 from solvers.base import Result
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP

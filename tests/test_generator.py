@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from bench.problems.generator import ProblemSet, agreement_set, problem_set
+from bench.problems.agreement import load as agreement_set
+from bench.problems.generator import ProblemSet, problem_set
 from bench.world.robots import puma560, serial_arm
 from solvers.problem import CoopQP, speed_bounds
 

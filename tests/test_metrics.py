@@ -252,7 +252,6 @@ def test_max_kkt_is_the_largest_residual():
 
 def test_residuals_arm_by_arm_match_qpsolvers_dense_formulas() -> None:
     import qpsolvers
-
     from conftest import random_qp
 
     rng = np.random.default_rng(1)

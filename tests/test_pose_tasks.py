@@ -11,7 +11,7 @@ import solvers
 from bench.cli import main as cli
 from bench.paper.robots import STATED, meets
 from bench.paper.sampled import simulate_sampled
-from bench.problems import generator
+from bench.problems import agreement, generator
 from bench.run.config import GridConfig, SetSpec
 from bench.scenarios import robots as robot_scenarios
 from bench.scenarios.registry import make_scenario
@@ -144,11 +144,12 @@ def test_pose_sets_keep_their_per_arm_targets_on_disk(tmp_path):
 
 
 def test_the_agreement_set_holds_pose_tasks():
-    pose = [it for it in generator.agreement_set() if it.qp.n == 6]
-    assert {it.name.split("-")[0] for it in pose} == set(REAL)
+    pose = [it for it in agreement.load() if it.qp.n == 6]
+    scenario_parts = {it.name.split("-")[0] for it in pose} - {"envelope"}  # drawn teams beside
+    assert scenario_parts == set(REAL)
     assert any(it.feasible for it in pose) and any(not it.feasible for it in pose)
     assert all(not it.qp.shared_task for it in pose)
-    points = [it for it in generator.agreement_set() if it.name.startswith("pandas_points")]
+    points = [it for it in agreement.load() if it.name.startswith("pandas_points")]
     assert any(it.feasible and it.active().any() for it in points)  # n = 3, active bounds
 
 

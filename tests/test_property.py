@@ -13,8 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import solvers
-from bench.measure import metrics
 from bench.analysis.check import BASELINES
+from bench.measure import metrics
 from solvers.base import STATUSES, Result
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP

@@ -7,6 +7,7 @@ import pytest
 
 import solvers
 from bench.measure.metrics import evaluate
+from bench.problems import agreement
 from solvers.base import Result
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP
@@ -27,9 +28,8 @@ def test_registered():
 
 
 def test_high_matches_exact_on_the_agreement_set():
-    generator = pytest.importorskip("bench.problems.generator")
     solver = solvers.make(NAME, "high")
-    items = generator.agreement_set()
+    items = agreement.load()
     infeasible = 0
     for item in items:
         res = solver.solve(item.qp)

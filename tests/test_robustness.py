@@ -16,17 +16,16 @@ import pytest
 import qpsolvers
 
 import solvers
-from bench.cli import main as cli
-from bench.problems import generator
-from bench.measure import metrics
-from bench.run import config as plan
 from bench.analysis import report
-from bench.run import runner
-from bench.scenarios import registry as scenarios
-from bench.run import recipes as sets
+from bench.cli import main as cli
+from bench.measure import metrics
 from bench.paper import sampled, simulate
-from bench.run import store
+from bench.problems import generator
 from bench.problems.generator import ProblemItem, ProblemSet
+from bench.run import config as plan
+from bench.run import recipes as sets
+from bench.run import runner, store
+from bench.scenarios import registry as scenarios
 from bench.world.robots import dh_arm, puma560, serial_arm
 from bench.world.urdf import from_urdf
 from solvers.base import STATUSES
@@ -206,7 +205,7 @@ def test_simulate_sampled_rejects_bad_input(transport, kw, words):
 
 
 def test_simulate_wants_a_scenario():
-    with pytest.raises(ValueError, match="scenario must be a bench.scenarios.registry.Scenario"):
+    with pytest.raises(ValueError, match="scenario must be a bench.scenarios.scenario.Scenario"):
         simulate.simulate_network("transport", duration_s=0.01)
 
 

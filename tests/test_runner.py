@@ -14,14 +14,13 @@ from conftest import Interrupts, MinNorm, Sleeps, same, tiny_qp, tiny_set, unbou
 import solvers
 from bench.cli import main as cli
 from bench.measure import memory
-from bench.run import config as plan
-from bench.run import runner
-from bench.scenarios import registry as scenarios
-from bench.problems import cache as set_cache
-from bench.run import recipes as sets
-from bench.run import store
-from bench.run.config import GridConfig, SetSpec
 from bench.measure.timing import Repeats, timed_solve
+from bench.problems import cache as set_cache
+from bench.run import config as plan
+from bench.run import recipes as sets
+from bench.run import runner, store
+from bench.run.config import GridConfig, SetSpec
+from bench.scenarios import registry as scenarios
 
 #: The schema every results CSV has, in this order (report and store agree on it).
 SCHEMA = (
@@ -133,7 +132,7 @@ def test_repeats_are_calibrated_to_the_target_time():
     capped = timed_solve(MinNorm(), qp, (), Repeats(2, 10.0, 40, 10.0))
     assert capped.repeats == 40
     walled = timed_solve(MinNorm(), qp, (), Repeats(2, 10.0, 10**6, 0.02))
-    assert 2 < walled.repeats < 10**6
+    assert 2 <= walled.repeats < 10**6  # the wall cap ends it (how soon depends on the load)
     assert timed_solve(MinNorm(), qp, (), Repeats(3, 0.0, 1000, 10.0)).repeats == 3
     Sleeps.seconds = 0.002
     slow = timed_solve(Sleeps(), qp, (), Repeats(2, 1e-3, 1000, 10.0))
@@ -261,9 +260,9 @@ def test_cli_run_and_user_errors(tmp_path, capsys):
 
 
 def test_check_agreement_passes_and_flags_disagreement(monkeypatch, capsys):
-    import bench.problems.generator
+    import bench.problems.agreement
 
-    monkeypatch.setattr(bench.problems.generator, "agreement_set",
+    monkeypatch.setattr(bench.problems.agreement, "load",
                         lambda: tiny_set("agree", 3, k=2, infeasible_last=True))
     assert cli.main(["check", "--solvers", "t-exact"]) == 0
     assert cli.main(["check", "--solvers", "t-exact,null"]) == 1
@@ -345,8 +344,8 @@ def test_a_job_travels_alone_and_gives_the_same_rows(tmp_path):
     rows the run wrote."""
     import pickle
 
-    from bench.run.executor import run_job
     from bench.measure.timing import InProcess
+    from bench.run.executor import run_job
 
     config = cfg(solvers=("t-minnorm",), modes=("warm",))
     runner.run(config, tmp_path)

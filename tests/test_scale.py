@@ -6,14 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.problems import generator
-
 from bench.analysis import scale as report_scale
-
+from bench.problems import generator
 from bench.run import scale
-
-from bench.scenarios import registry as scenarios
 from bench.run.config import GridConfig
+from bench.scenarios import registry as scenarios
 from solvers.exact import solve_module, solve_modules
 
 

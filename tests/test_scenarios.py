@@ -8,12 +8,9 @@ import pytest
 
 from bench import names
 from bench.cli import main as cli
-
-from bench.scenarios import registry as scenarios
-
 from bench.run import recipes as sets
 from bench.run.config import GridConfig, SetSpec
-from bench.world.robots import inverse_kinematics, puma560
+from bench.scenarios import registry as scenarios
 from bench.scenarios.registry import (
     Entry,
     Scenario,
@@ -22,6 +19,7 @@ from bench.scenarios.registry import (
     paper_transport,
     random_team,
 )
+from bench.world.robots import inverse_kinematics, puma560
 from bench.world.trajectories import CirclePath
 from solvers.problem import CoopQP, speed_bounds
 

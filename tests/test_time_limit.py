@@ -132,7 +132,6 @@ def test_runner_passes_its_limit_to_the_solver(isolated, tmp_path):
     import csv
 
     from bench.run import config as plan
-
     from bench.run import runner
 
     solvers.register(Recorder.name, Recorder)

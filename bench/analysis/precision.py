@@ -20,9 +20,9 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 import solvers
-from bench.measure import metrics
 from bench.analysis.plots import line_styles, plot_precision
 from bench.analysis.tables import fmt, markdown_table
+from bench.measure import metrics
 from bench.measure.timing import cpu_model
 from solvers.base import Tolerance
 

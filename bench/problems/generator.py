@@ -13,7 +13,6 @@ import json
 import zipfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -392,36 +391,6 @@ def concat_sets(name: str, sets: Sequence[ProblemSet]) -> ProblemSet:
     items = [it for s in sets for it in s.items]
     period = sets[0].period_s if sets else 0.0
     return ProblemSet(name, period, items, {"parts": [s.meta for s in sets]})
-
-
-AGREEMENT_PATH = "data/agreement.npz"
-#: (scenario, k, m, items) of the agreement set's feasible part, each a benchmark_set.
-AGREEMENT_PARTS = (("transport", None, None, 6), ("tracking", None, None, 6),
-                   ("random", 1, 4, 4), ("random", 2, 6, 4), ("random", 4, 7, 4),
-                   ("random", 3, (4, 6, 7), 4), ("random", 2, (5, 8), 4),
-                   # pose tasks (n = 6, per-arm grasp twists) on real arms, Remark 1 bounds
-                   ("pandas_tray", None, None, 4), ("ur5_trio", None, None, 3),
-                   ("baxter_box", None, None, 3), ("real_random", 3, None, 4),
-                   ("pandas_points", None, None, 6))
-
-
-def build_agreement_set() -> ProblemSet:
-    """The agreement set: a few items of each AGREEMENT_PARTS benchmark set (active bounds by
-    construction), plus 3 infeasible ones: a random k = 2 team asked to go 100x too fast.
-
-    Rebuild with `dualnet-bench problems --save-agreement bench/data/agreement.npz`.
-    """
-    # lap_count=count: eta from the parts' own few samples, as when the set was first built
-    parts = [benchmark_set(name, k, m, count=count, lap_count=count)
-             for name, k, m, count in AGREEMENT_PARTS]
-    parts.append(problem_set("random", period_s=0.01, count=3, k=2, m=6, speed_scale=100.0))
-    return concat_sets("agreement", parts)
-
-
-def agreement_set() -> ProblemSet:
-    """The small fixed set committed at bench/data/agreement.npz (see build_agreement_set)."""
-    with resources.as_file(resources.files("bench") / AGREEMENT_PATH) as path:
-        return ProblemSet.load(path)
 
 
 # --- the benchmark's default sets ------------------------------------------------------------
