@@ -11,8 +11,9 @@ Two checks, both from the files alone:
       ... (a copy of that section of the committed file) ...
       <!-- end include -->
 
-  holds exactly the section of the committed file it names (the heading's level and text after
-  the `#`; the section runs to the next heading of the same or a higher level). So every number
+  holds exactly the section of the committed file it names (the heading's text after the `#`;
+  the section runs to the next heading of the same or a higher level, and a page title's to
+  its first subsection). So every number
   in the README's verdict comes from a committed file. `--write` refreshes the copies.
 
 Exit 1 with one line per problem; 0 when all hold.
@@ -87,8 +88,9 @@ def section(path: Path, heading: str) -> str:
     for i, line in enumerate(lines):
         level = len(line) - len(line.lstrip("#"))
         if level and line[level:].strip() == heading:
+            stop = max(level, 2)  # a page title's section runs to its first subsection
             end = next((j for j in range(i + 1, len(lines))
-                        if 0 < len(lines[j]) - len(lines[j].lstrip("#")) <= level), len(lines))
+                        if 0 < len(lines[j]) - len(lines[j].lstrip("#")) <= stop), len(lines))
             return "".join(lines[i + 1:end]).strip("\n") + "\n"
     raise LookupError(f"{path.relative_to(ROOT)} has no heading '{heading}'")
 

@@ -34,29 +34,37 @@ MU_FLOOR = 0.05
 RK4_STEP = 2.5  # alpha * L for RK4; its stability interval on the negative axis ends at 2.785
 
 
+@njit(cache=True, inline="always")
+def _gram(J, a, b):
+    """(J J^T)[a, b] by hand: numba's J @ J.T goes through BLAS, slow at this size."""
+    acc = 0.0
+    for j in range(J.shape[1]):
+        acc += J[a, j] * J[b, j]
+    return acc
+
+
 @njit(cache=True)
 def _eig_extremes(J):
-    """(largest, smallest) eigenvalue of J J^T: closed form for n = 3 (Smith 1961)."""
-    n, m = J.shape
-    G = np.empty((n, n))  # by hand: numba's J @ J.T goes through BLAS, slow at this size
-    for a in range(n):
-        for b in range(a, n):
-            acc = 0.0
-            for j in range(m):
-                acc += J[a, j] * J[b, j]
-            G[a, b] = acc
-            G[b, a] = acc
+    """(largest, smallest) eigenvalue of J J^T: closed form for n = 3 (Smith 1961), in
+    registers (no array: the real-time path allocates nothing per call); eigvalsh otherwise."""
+    n = J.shape[0]
     if n != 3:
+        G = np.empty((n, n))
+        for a in range(n):
+            for b in range(a, n):
+                G[a, b] = G[b, a] = _gram(J, a, b)
         w = np.linalg.eigvalsh(G)
         return w[-1], max(w[0], 0.0)
-    p1 = G[0, 1] ** 2 + G[0, 2] ** 2 + G[1, 2] ** 2
-    q = (G[0, 0] + G[1, 1] + G[2, 2]) / 3.0
-    p2 = (G[0, 0] - q) ** 2 + (G[1, 1] - q) ** 2 + (G[2, 2] - q) ** 2 + 2.0 * p1
+    g00, g11, g22 = _gram(J, 0, 0), _gram(J, 1, 1), _gram(J, 2, 2)
+    g01, g02, g12 = _gram(J, 0, 1), _gram(J, 0, 2), _gram(J, 1, 2)
+    p1 = g01 ** 2 + g02 ** 2 + g12 ** 2
+    q = (g00 + g11 + g22) / 3.0
+    p2 = (g00 - q) ** 2 + (g11 - q) ** 2 + (g22 - q) ** 2 + 2.0 * p1
     if p2 <= 0.0:
         return q, q
     p = math.sqrt(p2 / 6.0)
-    b00, b11, b22 = (G[0, 0] - q) / p, (G[1, 1] - q) / p, (G[2, 2] - q) / p
-    b01, b02, b12 = G[0, 1] / p, G[0, 2] / p, G[1, 2] / p
+    b00, b11, b22 = (g00 - q) / p, (g11 - q) / p, (g22 - q) / p
+    b01, b02, b12 = g01 / p, g02 / p, g12 / p
     det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) \
         + b02 * (b01 * b12 - b11 * b02)
     r = min(max(det / 2.0, -1.0), 1.0)

@@ -236,19 +236,18 @@ def test_the_audit_sees_a_kernel_that_allocates():
     assert alloc.compiled_allocations(qp, kernel=_allocating)["nrt_allocations_per_call"] == 1
 
 
-def test_the_network_compiled_path_allocates_no_more_than_today():
-    """Today the team kernel takes one scratch vector per module per call on numba's heap
-    (k = 2 here): a test that fails as soon as it takes more."""
-    qp, _, _ = Plant(TRANSPORT.build()).tick(0.0)
-    assert alloc.compiled_allocations(qp)["nrt_allocations_per_call"] <= 2
+def test_the_pose_path_allocates_no_more_than_today():
+    """n = 3 teams allocate nothing (below); an n = 6 module still takes six scratch arrays per
+    call on numba's heap (the Gram matrix and eigvalsh for its step, the Euler field): a test
+    that fails as soon as it takes more (2 arms here)."""
+    qp, _, _ = Plant(TeamSpec("pandas_tray").build()).tick(0.0)
+    assert qp.n == 6 and alloc.compiled_allocations(qp)["nrt_allocations_per_call"] <= 12
 
 
-@pytest.mark.xfail(strict=True, reason="the team kernel allocates a scratch vector per module "
-                   "per call (solvers/_dualnet_kernels.py np.empty); strict: fails once fixed, "
-                   "so this mark is removed and the test guards zero")
 def test_the_network_compiled_path_allocates_nothing():
-    qp, _, _ = Plant(TRANSPORT.build()).tick(0.0)
-    assert alloc.compiled_allocations(qp)["nrt_allocations_per_call"] == 0
+    for spec in (TRANSPORT, TeamSpec("tracking")):  # n = 3: the step's spectrum in registers
+        qp, _, _ = Plant(spec.build()).tick(0.0)
+        assert alloc.compiled_allocations(qp)["nrt_allocations_per_call"] == 0
 
 
 def test_per_call_audit_counts_python_allocations():
