@@ -14,7 +14,8 @@ Two checks, both from the files alone:
   holds exactly the section of the committed file it names (the heading's text after the `#`;
   the section runs to the next heading of the same or a higher level, and a page title's to
   its first subsection). So every number
-  in the README's verdict comes from a committed file. `--write` refreshes the copies.
+  in the README's verdict comes from a committed file. `#**Label**` names instead the paragraph
+  that opens with that bold label (and its list). `--write` refreshes the copies.
 
 Exit 1 with one line per problem; 0 when all hold.
 """
@@ -82,9 +83,24 @@ def check_command(page: Path, command: str) -> list[str]:
             for opt in options if opt not in listed and opt != "--help"]
 
 
+def paragraph(lines: list[str], label: str) -> str:
+    """The block that opens with the bold `label` (its first line that starts with it), with
+    the list that follows it, up to the next table, heading or bold label."""
+    start = next(i for i, line in enumerate(lines) if line.startswith(label))
+    end = next((j for j in range(start + 1, len(lines))
+                if lines[j].startswith(("|", "#", "**", "!["))), len(lines))
+    return "".join(lines[start:end]).strip("\n") + "\n"
+
+
 def section(path: Path, heading: str) -> str:
-    """The section of a Markdown file under `heading` (without the heading line)."""
+    """The section of a Markdown file under `heading` (without the heading line), or, for a
+    `heading` that starts with `**`, the paragraph that opens with that bold label."""
     lines = path.read_text().splitlines(keepends=True)
+    if heading.startswith("**"):
+        try:
+            return paragraph(lines, heading)
+        except StopIteration:
+            raise LookupError(f"{path.relative_to(ROOT)} has no paragraph '{heading}'") from None
     for i, line in enumerate(lines):
         level = len(line) - len(line.lstrip("#"))
         if level and line[level:].strip() == heading:
