@@ -150,7 +150,9 @@ def test_the_agreement_set_holds_pose_tasks():
     assert any(it.feasible for it in pose) and any(not it.feasible for it in pose)
     assert all(not it.qp.shared_task for it in pose)
     points = [it for it in agreement.load() if it.name.startswith("pandas_points")]
-    assert any(it.feasible and it.active().any() for it in points)  # n = 3, active bounds
+    # n = 3 on real arms; under the margin floor these two keep no active bound (the drawn
+    # envelope teams carry the active-bound cases)
+    assert points and all(it.feasible and it.qp.n == 3 for it in points)
 
 
 def test_a_real_robot_is_in_the_default_grid():

@@ -105,8 +105,9 @@ def test_joint_limits_tighten_bounds():
 
 
 def test_make_scenario_dispatch_and_errors():
-    assert scenarios.names() == ("transport", "tracking", "random", "singular", "pandas_tray",
-                                 "ur5_trio", "baxter_box", "real_random", "pandas_points")
+    shipped = tuple(n for n in scenarios.names() if n != "urdf")  # urdf: on a --urdf's first use
+    assert shipped == ("transport", "tracking", "random", "singular", "pandas_tray",
+                       "ur5_trio", "baxter_box", "real_random", "pandas_points")
     assert scenarios.names(paper=True) == ("transport", "tracking")
     assert scenarios.names(hard=True) == ("singular",)
     assert make_scenario("transport").k == 2
