@@ -38,14 +38,11 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from bench.measure import metrics
-
-from bench.run import config as plan
-
-from bench.run import runner
-
-from bench.run import recipes as sets
-from bench.run.executor import run_job
 from bench.measure.timing import InProcess
+from bench.run import config as plan
+from bench.run import recipes as sets
+from bench.run import runner
+from bench.run.executor import run_job
 
 CELL = ["scenario", "k", "m", "solver", "preset", "mode"]
 #: Seed of every bootstrap interval here (as the report's: the same CSV, the same interval).
