@@ -63,9 +63,8 @@ KNOWN_FAILURES = {
        for name in ("envelope-singular5-k5-n3-0004", "envelope-pose64-k64-n6-0006")},
     **{("sdnn", name): "the network's 2e5-step cap ends short of tol at high" for name in (
         "envelope-pose6-k6-n6-0003", "envelope-k64-k64-n3-0005")},
-    **{(net, "envelope-singular5-k5-n3-0004"): "eq. 14's max_iter is short of tol on an arm "
-       "with sigma_n = 1e-2 sigma_1" for net in ("dualnet", "dualnet-parallel", "dualnet-rk4",
-                                                  "dualnet-numpy", "dualnet-ode")},
+    **{(f"dualnet{v}", "envelope-singular5-k5-n3-0004"): "eq. 14's max_iter is short of tol on "
+       "an arm with sigma_n = 1e-2 sigma_1" for v in ("", "-parallel", "-rk4", "-numpy", "-ode")},
     **{(net, "envelope-pose64-k64-n6-0006"): "eq. 14's max_iter is short of tol at high on "
        "one of 64 n = 6 arms" for net in ("dualnet", "dualnet-parallel", "dualnet-rk4")},
 }
