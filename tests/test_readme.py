@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import re
 import shlex
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -120,6 +121,23 @@ def _results_for(args: list[str], scratch: Path) -> None:
         assert cli.main(shrink(tiny, scratch)) == 0
 
 
+def _realtime_for(args: list[str], scratch: Path) -> None:
+    """A `realtime --report-only --out DIR` example rewrites the report of a measured run: the
+    committed run of that name is copied into the scratch folder (a tiny quick run where the
+    project commits none)."""
+    out = Path(_value(args, "--out") or "results/realtime")
+    folder = out if out.is_absolute() else scratch / out
+    committed = ROOT / out
+    if (committed / "cells.csv").is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        for name in ("cells.csv", "meta.json"):
+            if (committed / name).is_file():
+                shutil.copy(committed / name, folder / name)
+    else:
+        tiny = [a for a in args if a != "--report-only"]
+        assert cli.main(tiny) == 0
+
+
 @pytest.mark.usefixtures("small_grid")
 @pytest.mark.parametrize("where, line", examples(), ids=lambda v: v)
 def test_the_example_runs(where, line, tmp_path, monkeypatch):
@@ -135,6 +153,8 @@ def test_the_example_runs(where, line, tmp_path, monkeypatch):
     args = shrink(words[1:], tmp_path)
     if args and args[0] == "report":
         _results_for(args, tmp_path)
+    if args and args[0] == "realtime" and "--report-only" in args:
+        _realtime_for(args, tmp_path)
     try:
         code = cli.main(args)
     except SystemExit as exc:  # --help, or argparse refusing the example
