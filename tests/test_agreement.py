@@ -2,8 +2,8 @@
 
 Problems: random teams built here (several k, m and n; heterogeneous m; bounds inactive,
 active, and infeasible v_d) and the scenario part of the committed agreement set
-(`bench.problems.agreement.load()`). The network solvers ("dualnet*") are tested to their own tolerance in
-their own tests; "exact" is the reference; "pinv" is checked for what it claims.
+(`bench.problems.agreement.load()`). The network solvers ("dualnet*") are tested to their own
+tolerance in their own tests; "exact" is the reference; "pinv" is checked for what it claims.
 
 - `high`: found, and |x - x*|_inf <= 1e-6. Where x* is degenerate (a joint at its bound with
   a zero multiplier, or nearly so: max(slack, |mu|) < 1e-3) no KKT tolerance pins x to 1e-6:
@@ -12,7 +12,7 @@ their own tests; "exact" is the reference; "pinv" is checked for what it claims.
   max(1e-6, sqrt(2 g)) with g the gap of the returned point.
 - `low`/`mid`: found; primal, dual residual and duality gap (qpsolvers' definitions) within
   10 eps (backends test their own, scaled residuals); |x - x*|_inf within 10 times what the
-  residuals allow given the conditioning of the free columns (`metrics.x_tolerance`), plus the
+  residuals allow given the conditioning of the free columns (`distance.x_tolerance`), plus the
   sqrt(2 g) of the gap.
 - KNOWN_FAILURES: backend failures on named problems, which must stay honest (found False,
   status not "optimal"); the test fails when one starts to succeed, so the list stays true.
@@ -33,7 +33,8 @@ import pytest
 
 import solvers
 from bench.analysis import check
-from bench.measure.metrics import evaluate, x_tolerance
+from bench.measure.distance import x_tolerance
+from bench.measure.metrics import evaluate
 from bench.problems import agreement
 from solvers.exact import exact_solve
 from solvers.problem import CoopQP

@@ -13,7 +13,7 @@ import pytest
 
 import solvers
 from bench.analysis import check
-from bench.measure import metrics
+from bench.measure import distance, metrics
 from bench.problems.agreement import load as agreement_set
 from solvers import _team_kernels as team
 from solvers.base import Result, Solver, Tolerance, get_preset
@@ -125,8 +125,8 @@ def test_the_check_reads_the_preset_not_the_solver(pset) -> None:
     # the items where eq. 14 has no documented miss)
     name = _mutant("mutant:half", lambda p: solvers.make(
         "dualnet", Tolerance("half", get_preset(p).eps_abs / 2)))
-    plain = type(pset)("plain", pset.period_s, [it for it in pset
-                                                if ("dualnet", it.name) not in check.KNOWN_FAILURES])
+    kept = [it for it in pset if ("dualnet", it.name) not in check.KNOWN_FAILURES]
+    plain = type(pset)("plain", pset.period_s, kept)
     try:
         rows = check.check_agreement([name], "high", "cold", plain)
     finally:
@@ -226,15 +226,15 @@ def _position_tasks(pset) -> list:
 
 
 def test_the_x_bound_holds_and_is_tight(pset) -> None:
-    items, past, reach = _tightness(_position_tasks(pset), metrics.x_tolerance)
+    items, past, reach = _tightness(_position_tasks(pset), distance.x_tolerance)
     assert past == 0  # valid: no honest answer lies outside
     assert reach >= items // 2  # tight: on most items an honest answer reaches 10% of it
     assert _tightness([it for it in pset if it.qp.n == 6 and it.qp.size <= 40],
-                      metrics.x_tolerance)[1] == 0
+                      distance.x_tolerance)[1] == 0
 
 
 def test_a_bound_ten_times_looser_is_caught(pset) -> None:
-    loose = lambda *a: 10 * metrics.x_tolerance(*a)  # noqa: E731 (the mutant)
+    loose = lambda *a: 10 * distance.x_tolerance(*a)  # noqa: E731 (the mutant)
     items, past, reach = _tightness(_position_tasks(pset), loose)
     assert past == 0 and reach < items // 2  # the tightness test above fails on it
 
@@ -244,7 +244,7 @@ def test_the_x_gate_catches_a_reference_that_disagrees(pset) -> None:
     from dataclasses import replace
 
     item = next(it for it in pset if it.solution is not None)
-    bound = metrics.x_tolerance(item.qp, item.solution, TOL, item.solution)
+    bound = distance.x_tolerance(item.qp, item.solution, TOL, item.solution)
     moved = item.solution.copy()
     moved[0] += 10 * bound
     row = check.agreement("exact", replace(item, solution=moved))

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.measure import metrics
+from bench.measure import distance, metrics
 from solvers.base import Result
 from solvers.problem import CoopQP
 
@@ -151,7 +151,7 @@ def test_x_tolerance_covers_a_point_with_residuals_at_tol():
     # answer's multipliers sum to at most G / 0.5 (the linear-term side of the split)
     tol = 1e-6
     base = tol * (np.sqrt(2) + 1 / np.sqrt(2))
-    bound = metrics.x_tolerance(qp(), np.array([0.5, 0.5]), tol)
+    bound = distance.x_tolerance(qp(), np.array([0.5, 0.5]), tol)
     assert bound == pytest.approx(base + 2.5 * tol / 0.5, rel=1e-6)
     # the exact answer for v_d + tol (equality residual tol, as the network stops) lies inside
     moved = np.array([0.5, 0.5]) + tol / 2
@@ -162,14 +162,14 @@ def test_x_tolerance_covers_a_point_with_residuals_at_tol():
     x_star = np.array([0.2, 0.8])
     base = tol * (np.sqrt(2) + 1.0)
     G = 2.8 * tol
-    assert metrics.x_tolerance(up, x_star, tol, x_star) == pytest.approx(base + G / 0.2, rel=1e-6)
+    assert distance.x_tolerance(up, x_star, tol, x_star) == pytest.approx(base + G / 0.2, rel=1e-6)
     # x1 kept d = 1e-7 short of its bound: that bound moved by d adds c1 d
     inside = x_star - np.array([1e-7, 0.0])
-    assert metrics.x_tolerance(up, x_star, tol, inside) == pytest.approx(
+    assert distance.x_tolerance(up, x_star, tol, inside) == pytest.approx(
         base + G / 0.2 + 2e-7, rel=1e-6)
     # far inside (1e-3): the firm multiplier caps d1 at G / (zeta1 - c1 E), E the fixed point
     # E = base + G / 0.2 + c1 G / (0.6 - c1 E): the distance buys no more
-    E = metrics.x_tolerance(up, x_star, tol, x_star - np.array([1e-3, 0.0]))
+    E = distance.x_tolerance(up, x_star, tol, x_star - np.array([1e-3, 0.0]))
     assert (E - base - G / 0.2) * (0.6 - 2 * E) == pytest.approx(2 * G, rel=1e-6)
     assert E < 1e-4
 
@@ -179,7 +179,7 @@ def test_x_tolerance_takes_no_multiplier_from_the_solver():
     # cannot buy slack: only x* (harness-recovered duals) and tol count
     import inspect
 
-    assert list(inspect.signature(metrics.x_tolerance).parameters) == ["qp", "x_star", "tol",
+    assert list(inspect.signature(distance.x_tolerance).parameters) == ["qp", "x_star", "tol",
                                                                         "x"]
 
 
@@ -194,11 +194,11 @@ def test_a_degenerate_bound_honestly_allows_sqrt_tol():
     honest = answer([0.5 - d, 0.5 + d], [-(0.5 + d)], [2 * d, 0.0])
     m = metrics.evaluate(degenerate, honest, x_star, tol_preset(tol))
     assert metrics.max_kkt(m) <= tol * (1 + 1e-9)
-    assert metrics.x_tolerance(degenerate, x_star, tol, honest.x) >= d
+    assert distance.x_tolerance(degenerate, x_star, tol, honest.x) >= d
     # a firm multiplier has no such room: x1 <= 0.2 (zeta1 = 0.6), the same distance d fails
     firm = qp(upper=(0.2, 1.0))
     inside = np.array([0.2 - d, 0.8 + d])
-    assert metrics.x_tolerance(firm, np.array([0.2, 0.8]), tol, inside) < d / 100
+    assert distance.x_tolerance(firm, np.array([0.2, 0.8]), tol, inside) < d / 100
 
 
 def tol_preset(tol: float):
@@ -210,7 +210,7 @@ def tol_preset(tol: float):
 def test_x_tolerance_is_infinite_for_a_rank_deficient_arm():
     flat = CoopQP((np.array([[1.0, 1.0], [1.0, 1.0]]),), np.array([1.0, 1.0]),
                   (np.full(2, -1.0),), (np.ones(2),))
-    assert metrics.x_tolerance(flat, np.array([0.5, 0.5]), 1e-6) == math.inf
+    assert distance.x_tolerance(flat, np.array([0.5, 0.5]), 1e-6) == math.inf
 
 
 def test_failures_are_charged_at_the_limit_at_either_shift():

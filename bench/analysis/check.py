@@ -3,7 +3,7 @@
 The verdict is the harness's, at the preset's tolerance, never the solver's own settings or
 certificate: the KKT residuals of eq. (6) are recomputed from the returned x (with the
 solver's duals where it gives them and they fit, recovered duals where not: a wrong dual fails
-even if x is right), and |x - x*|_inf is held to `metrics.x_tolerance`, which takes the
+even if x is right), and |x - x*|_inf is held to `distance.x_tolerance`, which takes the
 multipliers from the reference x*, not from the solver.
 
 Every solver runs at every preset, cold on every item and warm along each item's own earlier
@@ -34,7 +34,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import solvers
-from bench.measure import metrics
+from bench.measure import distance, metrics
 from bench.measure.timing import checked, own_clock, prime, timed_checked
 from solvers.base import PRESETS, Result, get_preset
 
@@ -244,7 +244,7 @@ def judge(name: str, item, judged_qp, result: Result, preset: str, mode: str = "
                          result.status, reason, **common)
     m = metrics.evaluate(judged_qp, result, item.solution, preset)
     x = metrics.usable_x(judged_qp, result.x)
-    bound = metrics.x_tolerance(judged_qp, item.solution, tol, x)
+    bound = distance.x_tolerance(judged_qp, item.solution, tol, x)
     err, kkt = m.x_error, max(metrics.max_kkt(m), m.bound_violation)
     reason = _verdict(result, kkt, tol, err, bound, m.duals)
     if reason and name in DUALS_OFF and m.duals == "solver" and err <= bound:

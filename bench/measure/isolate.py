@@ -1,12 +1,12 @@
 """Solves in a worker process, so a crash inside a C extension is a recorded failure.
 
-`Isolated` sends each problem's timed solves (bench.measure.timing.timed_solve, warm priming included)
-to one long-lived worker process over a pipe; the worker makes the solvers from the registry and
-keeps warm mode's solver between problems, as in-process. A worker that dies (SIGSEGV, SIGABRT
-in a backend) gives an "error" Timing and the next solve starts a fresh one; one that runs past
-its deadline is killed and gives "time_limit". The worker is forked where the platform allows
-(it then knows the solvers registered in the parent), spawned elsewhere; it dies with its
-parent (SIGKILL included) and leaves SIGINT and SIGTERM to the parent.
+`Isolated` sends each problem's timed solves (bench.measure.timing.timed_solve, warm priming
+included) to one long-lived worker process over a pipe; the worker makes the solvers from the
+registry and keeps warm mode's solver between problems, as in-process. A worker that dies
+(SIGSEGV, SIGABRT in a backend) gives an "error" Timing and the next solve starts a fresh one;
+one that runs past its deadline is killed and gives "time_limit". The worker is forked where
+the platform allows (it then knows the solvers registered in the parent), spawned elsewhere; it
+dies with its parent (SIGKILL included) and leaves SIGINT and SIGTERM to the parent.
 """
 
 from __future__ import annotations

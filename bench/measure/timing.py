@@ -60,7 +60,8 @@ class Timing:
     prepare_time: list[float]
     solve_time: list[float]
     reason: str = ""
-    #: bytes the resident set rose by during one extra untimed solve (bench.measure.memory; NaN: none)
+    #: bytes the resident set rose by during one extra untimed solve (bench.measure.memory;
+    #: NaN: none)
     peak_memory: float = math.nan
     host: str = field(default_factory=platform.node)
     cpu: str = field(default_factory=lambda: cpu_model())
