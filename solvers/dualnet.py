@@ -285,7 +285,7 @@ class DualNet(Solver):
         net = self._teams.get(key)
         if net is not None:
             self._write_start(net, start)
-        return net, _entry(self.kernel, qp), key, qp, start
+        return net, _entry(type(self).kernel, qp), key, qp, start
 
     def _write_start(self, net: NetworkTeam, start: WarmStart) -> None:
         B = net.B
