@@ -293,12 +293,10 @@ class RawQpsolvers(Raw):
         self.last = None
 
     def load(self, qp):
-        from solvers.base import COLD
-
-        return self.solver.prepare(qp, COLD)[0]
+        return self.solver.problem(qp)
 
     def call(self, data, warm):
-        x0 = self.last.x if warm and self.last is not None else None
+        x0 = self.last.x if warm and self.solver.warm_starts and self.last is not None else None
         self.last = self.solve(data, solver=self.solver.backend, initvals=x0,
                                **self.solver.settings)
 

@@ -256,7 +256,9 @@ class CoopQP:
         cache = self.__dict__.setdefault("_problems", {})
         if sparse not in cache:
             N = self.size
-            P = sp.identity(N, format="csc") if sparse else frozen(np.eye(N))
+            P = sp.csc_matrix((frozen(np.ones(N)), frozen(np.arange(N), np.int32),
+                               frozen(np.arange(N + 1), np.int32)), shape=(N, N)
+                              ) if sparse else frozen(np.eye(N))
             cache[sparse] = qpsolvers.Problem(P, frozen(np.zeros(N)), None, None,
                                               self.A(sparse), self.b, self.lb, self.ub)
         return cache[sparse]

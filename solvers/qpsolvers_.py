@@ -2,7 +2,9 @@
 
 One `qpsolvers.solve_problem` call per QP on the cached `CoopQP.stacked()` (sparse matrices
 for the backends that take only sparse ones; the Problem is built before the clock), nothing
-reused between calls: the timed region is qpsolvers' whole path, its conversions included.
+reused between calls: the timed region is qpsolvers' whole path, its conversions included, and
+nothing else (the backend's warnings, read for its status, are recorded by a
+`warnings.catch_warnings` entered before the clock and left after it).
 qpsolvers' Solution already follows our dual convention (x + A^T y + z_box = 0, eq. 6a);
 solve_time is qpsolvers' solve_time. A warm start passes the extrapolated x as `initvals` to
 the backends that use it (`_WARM`).
@@ -205,26 +207,42 @@ class QpsolversSolver(Solver):
         if key is not None and self.time_limit_s is not None:
             self.settings[key] = self.time_limit_s
 
-    def prepare(self, qp: CoopQP, start: WarmStart) -> tuple:
-        x0 = start.extrapolated()[0] if self.warm_starts else None
+    def problem(self, qp: CoopQP) -> qpsolvers.Problem:
+        """The QP as the Problem this backend takes: the cached `CoopQP.stacked()`, or writable
+        copies of it for the backends that refuse read-only arrays (`_WRITABLE`)."""
         problem = qp.stacked(sparse=self.sparse)
         if self.backend in _WRITABLE:
             problem = qpsolvers.Problem(*(None if a is None else a.copy()
                                           for a in problem.unpack()))
-        return problem, x0
+        return problem
+
+    def prepare(self, qp: CoopQP, start: WarmStart) -> tuple:
+        """Untimed: the Problem, the warm x, and the recording of warnings entered (left in
+        `convert`, or in `run` if the call raises), so that the clock holds the call alone."""
+        x0 = start.extrapolated()[0] if self.warm_starts else None
+        problem = self.problem(qp)
+        catcher = warnings.catch_warnings(record=True)
+        caught = catcher.__enter__()  # last: nothing after it can fail before `run`
+        warnings.simplefilter("always")
+        return problem, x0, catcher, caught
 
     def run(self, job: tuple) -> tuple:
-        problem, x0 = job
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        """Timed: the one `qpsolvers.solve_problem` call, nothing else."""
+        problem, x0, catcher, caught = job
+        try:
             sol = qpsolvers.solve_problem(problem, solver=self.backend, initvals=x0,
                                           **self.settings)
-        return sol, caught  # qpsolvers' Solution, read out in convert (untimed)
+        except BaseException:
+            catcher.__exit__(None, None, None)
+            raise
+        return sol, catcher, caught  # qpsolvers' Solution, read out in convert (untimed)
 
     def convert(self, out: tuple) -> Outcome:
-        """qpsolvers' Solution in our statuses (its own flag, the backend's status text and
-        warnings), the duals as float arrays."""
-        sol, caught = out
+        """Untimed: the recording of warnings left first, then qpsolvers' Solution in our
+        statuses (its own flag, the backend's status text and warnings), the duals as float
+        arrays."""
+        sol, catcher, caught = out
+        catcher.__exit__(None, None, None)
         text = _status_text(sol, caught)
         seconds = math.nan if sol.solve_time is None else float(sol.solve_time)
         return Outcome(_status(sol, text), sol.x, _array(sol.y), _array(sol.z_box),
