@@ -6,11 +6,12 @@ the last k n rows equalities (sense 5, bounds v_i). DAQP's multipliers lam (H x 
 lam = 0, lam > 0 at an upper bound) are our z_box = lam[:N] and y = lam[N:] (eq. 6a).
 
 Warm start (option warm_mode) through the working set, which is all a dual active-set method
-keeps: "previous" (default) resumes the Model's own last working set when the warm Result is,
-by value, the answer it gave last, and otherwise starts from the bounds that answer has active
-(the sign of its z_box: sense 1 upper, 3 lower); "extrapolate" takes the active bounds of the
-extrapolated z_box 2 z_k - z_{k-1} (along random teams' paths at 1 ms both took one DAQP
-iteration per period). A cold solve starts from the equalities alone.
+keeps: "previous" (default) resumes the Model's own last working set when the warm Result is
+the answer it gave last (the same arrays, or equal ones in a copy), and otherwise starts from
+the bounds that answer has active (the sign of its z_box: sense 1 upper, 3 lower);
+"extrapolate" takes the active bounds of the extrapolated z_box 2 z_k - z_{k-1} (along random
+teams' paths at 1 ms both took one DAQP iteration per period). A cold solve starts from the
+equalities alone.
 DAQP's exitflag is reported as it is: 1 optimal, -1 infeasible, -4 iteration limit, -7 time
 limit, anything else (cycling, an overdetermined working set from a rank-deficient J_i) error.
 """
@@ -70,6 +71,16 @@ class _Workspace:
         return self.warm
 
 
+def _resumes(ws: _Workspace, result) -> bool:
+    """Is the warm Result the answer the workspace's Model gave last? By identity first (the
+    Result of this process's last solve keeps DAQP's own arrays: no comparison before the
+    clock), else by value (a pickled copy)."""
+    if ws.model is None or result is None:
+        return False
+    x, y = ws.last
+    return (result.x is x and result.y is y) or same_answer(result, x, y)
+
+
 class DAQPSolver(Solver):
     """DAQP with one Model per problem shape, updated in place."""
 
@@ -102,8 +113,7 @@ class DAQPSolver(Solver):
         if ws is None:
             ws = self._cache[qp.shape] = _Workspace(qp)
         ws.load(qp)
-        if self.warm_mode == "previous" and ws.model is not None and same_answer(
-                start.result, *ws.last):
+        if self.warm_mode == "previous" and _resumes(ws, start.result):
             sense = None  # DAQP keeps its own last working set
         else:
             z = start.extrapolated()[2] if self.warm_mode == "extrapolate" else start.z_box
@@ -129,8 +139,8 @@ class DAQPSolver(Solver):
         status words (kept as extras["backend_status"])."""
         ws, N, (x, _, flag, info) = out
         lam = info["lam"]
-        ws.last = (x, lam[N:])
-        return Outcome(_STATUS.get(flag, "error"), x, lam[N:], lam[:N], info["iterations"],
+        ws.last = (x, lam[N:])  # the very arrays the Result keeps: `_resumes` knows them
+        return Outcome(_STATUS.get(flag, "error"), x, ws.last[1], lam[:N], info["iterations"],
                        info["solve_time"], {"backend_status": flag})
 
 
