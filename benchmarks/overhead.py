@@ -23,8 +23,9 @@ Goal per wrapper: its timed region within max(2 us, 10%) of the raw call, judged
 the median of the paired ratios timed/raw with a 95% bootstrap interval over the problems (each
 problem's repeats resampled together), against 1 + max(2 us / raw median, 0.1): "met" when the
 interval's upper end is within it, "MISSED" when its lower end is past it, "unclear" otherwise.
-The repeats of a cell fill `--cell-seconds` (at least --min-repeats, at most --max-repeats), so
-fast wrappers get many and the run stays within minutes. The 1-minute load average is printed
+Fewer than 5 problems decide nothing ("unclear"). The repeats of a cell fill `--cell-seconds`
+(at least --min-repeats, at most --max-repeats), so fast wrappers get many and the run stays
+within minutes. The 1-minute load average is printed
 beside every cell, the full load at the start and the end.
 
     .venv/bin/python benchmarks/overhead.py [--k 1 8 64] [--count 20] [--cell-seconds 1.5]
@@ -58,6 +59,7 @@ WRAPPERS = ("osqp", "proxsuite", "proxsuite-modules", "proxsuite-batch", "clarab
             "cvxpy", "dualnet", *QPSOLVERS_PATHS)
 PERIOD_S, STRIDE_S = 1e-3, 0.05  # a warm pair's period; spacing of the pairs along the path
 ALLOWED_S, ALLOWED_FRACTION = 2e-6, 0.10  # the goal: within max(2 us, 10%) of the raw call
+MIN_PROBLEMS = 5  # fewer problems than this: a bootstrap over problems decides nothing
 
 
 def pairs(k: int, count: int, seed: int = 0) -> list[tuple[CoopQP, CoopQP]]:
@@ -182,6 +184,8 @@ def verdict(raw: np.ndarray, run: np.ndarray, rng: np.random.Generator,
         return "unclear", math.nan, math.nan, math.nan, math.nan
     mid, lo, hi = _cluster(run / raw, rng, draws)
     limit = allowed_ratio(float(np.median(raw)))
+    if raw.shape[0] < MIN_PROBLEMS:
+        return "unclear", mid, lo, hi, limit
     return ("met" if hi <= limit else "MISSED" if lo > limit else "unclear"), mid, lo, hi, limit
 
 
