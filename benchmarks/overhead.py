@@ -24,7 +24,8 @@ the median of the paired ratios timed/raw with a 95% bootstrap interval over the
 problem's repeats resampled together), against 1 + max(2 us / raw median, 0.1): "met" when the
 interval's upper end is within it, "MISSED" when its lower end is past it, "unclear" otherwise.
 Fewer than 5 problems decide nothing ("unclear"). The repeats of a cell fill `--cell-seconds`
-(at least --min-repeats, at most --max-repeats), so fast wrappers get many and the run stays
+(at least --min-repeats, at most --max-repeats), so fast wrappers get many; a cell whose fewest
+repeats would take over 4 x --cell-seconds uses fewer QPs (at least 8), so the run stays
 within minutes. The 1-minute load average is printed
 beside every cell, the full load at the start and the end.
 
@@ -60,6 +61,7 @@ WRAPPERS = ("osqp", "proxsuite", "proxsuite-modules", "proxsuite-batch", "clarab
 PERIOD_S, STRIDE_S = 1e-3, 0.05  # a warm pair's period; spacing of the pairs along the path
 ALLOWED_S, ALLOWED_FRACTION = 2e-6, 0.10  # the goal: within max(2 us, 10%) of the raw call
 MIN_PROBLEMS = 5  # fewer problems than this: a bootstrap over problems decides nothing
+PLAN_PROBLEMS = 8  # the fewest problems a slow cell is cut down to
 
 
 def pairs(k: int, count: int, seed: int = 0) -> list[tuple[CoopQP, CoopQP]]:
@@ -104,24 +106,32 @@ def measure(name: str, preset: str, problems: Sequence[tuple[CoopQP, CoopQP]], w
             repeats: int | None, cell_s: float = 1.5, bounds: tuple[int, int] = (3, 60),
             gap: Callable[[], None] = between) -> dict[str, np.ndarray]:
     """Per-call seconds of the raw calls, the wrapper's timed region and its whole solve(),
-    each (problems, repeats), raw and wrapper paired by position. `repeats` None: as many
-    as fill `cell_s` (within `bounds`), from the time of one calibration pass."""
+    each (problems, repeats), raw and wrapper paired by position. `repeats` None: as many as
+    fill `cell_s` (within `bounds`; a slow cell uses fewer problems, `plan`), from the time of
+    one calibration pass over the first problem."""
     solver = solvers.make(name, preset)
     raw = RAW[name](solver, problems[0][1])
     solver.solve(problems[0][1])  # the wrapper's set-up, outside the measurement
     if repeats is None:
         t0 = time.perf_counter()
-        _cell(solver, raw, problems, warm, 1, gap)
-        repeats = repeats_for(time.perf_counter() - t0, cell_s, bounds)
+        _cell(solver, raw, problems[:1], warm, 1, gap)
+        repeats, used = plan(time.perf_counter() - t0, len(problems), cell_s, bounds)
+        problems = problems[:used]
     return _cell(solver, raw, problems, warm, repeats, gap)
 
 
-def repeats_for(seconds_per_repeat: float, cell_s: float, bounds: tuple[int, int]) -> int:
-    """Repeats that fill `cell_s` at `seconds_per_repeat` each, within `bounds`."""
+def plan(per_problem_s: float, count: int, cell_s: float, bounds: tuple[int, int],
+         cap: float = 4.0) -> tuple[int, int]:
+    """(repeats, problems) for a cell: repeats that fill `cell_s` at `per_problem_s` per
+    problem and repeat, within `bounds`; where even the fewest repeats over all `count`
+    problems would take over `cap` x `cell_s`, only as many problems as fit in that (at least
+    PLAN_PROBLEMS, never more than `count`)."""
     lo, hi = bounds
-    if not seconds_per_repeat > 0:
-        return hi
-    return int(min(hi, max(lo, math.floor(cell_s / seconds_per_repeat))))
+    if not per_problem_s > 0:
+        return hi, count
+    repeats = int(min(hi, max(lo, math.floor(cell_s / (per_problem_s * count)))))
+    fit = math.floor(cap * cell_s / (repeats * per_problem_s))
+    return repeats, min(count, max(PLAN_PROBLEMS, fit))
 
 
 def _cell(solver, raw, problems, warm: bool, repeats: int,
@@ -203,7 +213,7 @@ def load() -> str:
 
 
 # --- the table -------------------------------------------------------------------------------
-HEADER = ("| k | mode | solver | repeats | raw call | timed region | whole solve() | "
+HEADER = ("| k | mode | solver | QPs x repeats | raw call | timed region | whole solve() | "
           "timed/raw [95% CI] | allowed | goal max(2 us, 10%) | load 1 min |")
 
 
@@ -211,7 +221,8 @@ def row(k: int, mode: str, name: str, t: dict[str, np.ndarray], rng: np.random.G
     """One table line: medians [95% CI] in us, the paired ratio and its verdict, the load."""
     raw, run, call = (median_ci(t[key], rng) for key in ("raw", "runtime", "call"))
     goal, mid, lo, hi, limit = verdict(t["raw"], t["runtime"], rng)
-    return (f"| {k} | {mode} | {name} | {t['raw'].shape[1]} | {fmt(raw)} | {fmt(run)} | "
+    shape = t["raw"].shape
+    return (f"| {k} | {mode} | {name} | {shape[0]} x {shape[1]} | {fmt(raw)} | {fmt(run)} | "
             f"{fmt(call)} | {mid:.3f} [{lo:.3f}, {hi:.3f}] | {limit:.3f} | {goal} | "
             f"{os.getloadavg()[0]:.2f} |")
 

@@ -79,10 +79,20 @@ def test_bad_input_is_refused_or_unclear():
     assert _goal(raw, run) == "unclear"
 
 
-@pytest.mark.parametrize(("per_repeat", "expected"), [(0.01, 60), (0.1, 15), (1.0, 3),
-                                                      (0.0, 60)])
-def test_repeats_fill_the_cell_within_bounds(per_repeat, expected):
-    assert overhead.repeats_for(per_repeat, 1.5, (3, 60)) == expected
+@pytest.mark.parametrize(("per_problem", "expected"), [
+    (0.0005, (60, 20)),  # fast: the most repeats, every problem
+    (0.005, (15, 20)),   # 1.5 s / (20 x 5 ms)
+    (0.05, (3, 20)),     # the fewest repeats, 3 s <= 4 x 1.5 s: every problem
+    (0.15, (3, 13)),     # 9 s over the cap: 6 s / (3 x 0.15 s) = 13 problems
+    (1.0, (3, 8)),       # never under 8 problems
+    (0.0, (60, 20)),
+])
+def test_a_cell_is_planned_to_fill_its_time(per_problem, expected):
+    assert overhead.plan(per_problem, 20, 1.5, (3, 60)) == expected
+
+
+def test_a_plan_never_asks_for_more_problems_than_there_are():
+    assert overhead.plan(1.0, 5, 1.5, (3, 60)) == (3, 5)
 
 
 def test_a_cell_pairs_raw_and_wrapper_calls():
