@@ -1,7 +1,10 @@
 """Work-precision diagrams: per solver, a tolerance sweep, achieved accuracy against time.
 
 Each solver is made at tolerances from 1e-2 to 1e-10 (`solvers.base.Tolerance`, not a preset)
-and solves a few random teams (m = 6) at k = 1, 8 and 64. The accuracy is the largest of the
+and solves 20 feasible random-team QPs (m = 6) at each of k = 1, 8 and 64, spread over one lap
+of the team's path. Every point (solver, k, tolerance) is a median over its problems, and the
+report gives n beside each: a point resting on fewer than MIN_PROBLEMS (20) is flagged in the
+table and left out of the plot. The accuracy is the largest of the
 three KKT residuals of eq. (6), recomputed by `bench.measure.metrics` from the returned x (the
 solver's duals where they fit), never the solver's own report; the time is the median per-call
 wall time of the timed region (`Result.runtime`) over repeated cold calls after one untimed
@@ -30,7 +33,8 @@ CSV_NAME = "precision.csv"
 TOLERANCES = (1e-2, 1e-4, 1e-6, 1e-8, 1e-10)
 TEAMS = (1, 8, 64)
 JOINTS = 6
-PROBLEMS = 3
+#: Problems per point: the sweep's default, and the fewest a point may rest on unflagged.
+PROBLEMS = MIN_PROBLEMS = 20
 REPEATS = 5
 #: Bounds of the sweep: problems per team and arms per team (beyond, a sweep of every solver
 #: at every tolerance would run for days or build QPs that do not fit in memory).
@@ -49,11 +53,25 @@ def default_solvers() -> list[str]:
 
 
 def problems(k: int, count: int = PROBLEMS, seed: int = 0) -> list:
-    """The feasible items of a random-team benchmark set of k arms with JOINTS joints."""
+    """`count` feasible items of a random-team benchmark set of k arms with JOINTS joints,
+    evenly spread over the set's lap: the set is drawn larger until it holds that many.
+
+    Raises:
+        ValueError: fewer than `count` feasible items in a set of 4 `count` items.
+    """
     from bench.problems.generator import benchmark_set
 
-    return [it for it in benchmark_set("random", k=k, m=JOINTS, seed=seed, count=count)
-            if it.feasible]
+    drawn = count
+    while True:
+        items = [it for it in benchmark_set("random", k=k, m=JOINTS, seed=seed, count=drawn)
+                 if it.feasible]
+        if len(items) >= count:
+            pick = np.linspace(0, len(items) - 1, count).round().astype(int)
+            return [items[i] for i in pick]
+        if drawn >= 4 * count:
+            raise ValueError(f"only {len(items)} of {drawn} random-team QPs at k = {k} are "
+                             f"feasible; fewer than the {count} asked.")
+        drawn = min(4 * count, math.ceil(drawn * count / max(len(items), 1)) + 2)
 
 
 def measure(name: str, tol: float, item, repeats: int = REPEATS) -> dict:
@@ -127,16 +145,38 @@ def load(path: str | Path) -> pd.DataFrame:
     return df
 
 
-def summary(df: pd.DataFrame) -> pd.DataFrame:
+def point_sizes(df: pd.DataFrame) -> pd.Series:
+    """n per point (solver, k, tolerance): its distinct problems with a finite time and a
+    finite residual, the ones its medians rest on."""
+    ok = df[np.isfinite(df["runtime"]) & np.isfinite(df["kkt"])]
+    n = ok.groupby(["solver", "k", "tolerance"])["problem"].nunique()
+    points = df.groupby(["solver", "k", "tolerance"]).size().index
+    return n.reindex(points, fill_value=0).astype(int)
+
+
+def summary(df: pd.DataFrame, min_problems: int = MIN_PROBLEMS) -> pd.DataFrame:
     """Per solver, k and tolerance: the median per-call time (µs) and median achieved max
-    KKT residual over the problems, and how many reached the tolerance asked."""
+    KKT residual over the problems, how many reached the tolerance asked, n (`point_sizes`)
+    and a flag where n < `min_problems`."""
     g = df.assign(met=df["kkt"] <= df["tolerance"]).groupby(["solver", "k", "tolerance"])
+    n = point_sizes(df)
     out = pd.DataFrame({"runtime [µs]": g["runtime"].median() * 1e6,
                         "max KKT residual": g["kkt"].median(),
                         "reached": g["met"].sum().astype(int).astype(str) + "/" +
-                        g["met"].size().astype(str)})
+                        g["met"].size().astype(str),
+                        "n": n,
+                        "flag": np.where(n < min_problems, f"under {min_problems}", "")})
     return out.reset_index().sort_values(["k", "solver", "tolerance"], ascending=[True, True,
                                                                                   False])
+
+
+def plotted(df: pd.DataFrame, min_problems: int = MIN_PROBLEMS) -> tuple[pd.DataFrame, bool]:
+    """The rows of the points resting on at least `min_problems` problems, and True; where no
+    point does (a smoke sweep), every row and False."""
+    n = point_sizes(df)
+    keep = n[n >= min_problems].index
+    rows = df.set_index(["solver", "k", "tolerance"]).index.isin(keep)
+    return (df[rows], True) if rows.any() else (df, False)
 
 
 def report_section(path: Path, folder: Path) -> str:
@@ -150,9 +190,16 @@ def report_section(path: Path, folder: Path) -> str:
              f"host(s) {', '.join(sorted(set(df['host'].astype(str))))}. Achieved max KKT "
              "residual (eq. 6, recomputed from x) against the median per-call time of the "
              "timed region, cold calls; medians over the problems.\n"]
-    if plot_precision(df, folder / "precision.png", line_styles(df["solver"])):
-        lines.append("![Work-precision diagrams](precision.png)\n")
     table = summary(df).set_index("solver")
-    lines.append(f"**Work-precision points (median over problems)**\n\n"
+    few = int((table["flag"] != "").sum())
+    drawn, enough = plotted(df)
+    if few:
+        lines.append(f"**{few} of {len(table)} points rest on fewer than {MIN_PROBLEMS} "
+                     f"problems** (flag \"under {MIN_PROBLEMS}\" in the table): "
+                     + ("left out of the plot.\n" if enough else "every point does, so the "
+                        "plot shows them all; read it as a smoke run, not a result.\n"))
+    if plot_precision(drawn, folder / "precision.png", line_styles(df["solver"])):
+        lines.append("![Work-precision diagrams](precision.png)\n")
+    lines.append(f"**Work-precision points (median over n problems)**\n\n"
                  f"{markdown_table(table, fmt=lambda v: fmt(v, 3), index_name='solver')}\n")
     return "\n".join(lines)

@@ -265,7 +265,7 @@ def add_precision(sub: argparse._SubParsersAction) -> None:
                    "the qpsolvers: paths)")
     p.add_argument("--k", type=int_list, default=None, help="team sizes (default 1,8,64)")
     p.add_argument("--count", type=positive_int, default=None,
-                   help="problems per team size (default 3)")
+                   help="problems per team size (default 20)")
     p.set_defaults(func=_cmd_precision)
 
 
