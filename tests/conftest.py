@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import solvers
-from bench.problems.generator import ProblemItem, ProblemSet
+from bench.problems.sets import ProblemItem, ProblemSet
 from solvers.base import Outcome, Result, Solver
 from solvers.problem import CoopQP, speed_bounds
 

@@ -22,6 +22,7 @@ from bench.cli import main as cli
 from bench.measure import isolate
 from bench.problems import cache as set_cache
 from bench.problems import generator
+from bench.problems.sets import ProblemSet
 from bench.run import config as plan
 from bench.run import executor, runner, store
 from bench.run import recipes as sets
@@ -660,10 +661,10 @@ def test_a_verified_cache_is_used(cache, monkeypatch):
 
 
 def _edit_solution(path: Path, digest: bool) -> None:
-    pset = generator.ProblemSet.load(path)
+    pset = ProblemSet.load(path)
     items = [it.__class__(**{**it.__dict__, "solution": it.solution + 0.01}) if it.feasible
              else it for it in pset]
-    generator.ProblemSet(pset.scenario, pset.period_s, items, pset.meta).save(path)
+    ProblemSet(pset.scenario, pset.period_s, items, pset.meta).save(path)
     if digest:  # the edit comes with a matching checksum: the KKT re-check still sees it
         set_cache.digest_path(path).write_text(set_cache.sha256(path))
 
@@ -686,7 +687,7 @@ def test_a_damaged_cache_is_rebuilt(cache, monkeypatch, damage):
         def no_memory(p):
             raise MemoryError
 
-        monkeypatch.setattr(generator.ProblemSet, "load", no_memory)
+        monkeypatch.setattr(ProblemSet, "load", no_memory)
     got = sets.build_set(spec, config)
     for a, b in zip(got, fresh, strict=True):
         assert np.array_equal(a.solution, b.solution) if b.feasible else a.solution is None

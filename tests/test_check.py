@@ -260,7 +260,7 @@ def test_the_x_gate_catches_a_reference_that_disagrees(pset) -> None:
 def small(pset):
     """A scenario item with active bounds and history, a k = 8 team of up to 30 joints with
     active bounds past the fourth arm and the eighth joint, a pose team, an infeasible team."""
-    from bench.problems.generator import ProblemSet
+    from bench.problems.sets import ProblemSet
 
     names = ("random-k4-m7-seed0-eta0.1049-0235", "envelope-mixed8-k8-n3-0001",
              "envelope-pose6-k6-n6-0003", "envelope-infeasible7-k7-n3-0007")

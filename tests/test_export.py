@@ -18,7 +18,7 @@ from solvers.problem import CoopQP
 
 @dataclass
 class _Item:
-    """Test data shaped like bench.problems.generator.ProblemItem (no exact solution needed here)."""
+    """Test data shaped like bench.problems.sets.ProblemItem (no exact solution needed here)."""
 
     name: str
     qp: CoopQP

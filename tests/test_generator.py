@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from bench.problems.agreement import load as agreement_set
-from bench.problems.generator import ProblemSet, problem_set
+from bench.problems.generator import problem_set
+from bench.problems.sets import ProblemSet
 from bench.world.robots import puma560, serial_arm
 from solvers.problem import CoopQP, speed_bounds
 

@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from bench.problems import budget, generator
+from bench.problems.sets import ProblemItem
 from bench.run import config as plan
 from bench.run import recipes as sets
 from bench.scenarios.registry import make_scenario
 
 
-def weakly_active(item: generator.ProblemItem, rel: float = 1e-9, mult: float = 1e-9) -> int:
+def weakly_active(item: ProblemItem, rel: float = 1e-9, mult: float = 1e-9) -> int:
     """Joints of the exact answer within `rel` (relative) of a bound with a multiplier below
     `mult`: a degenerate problem (at its bound and free at once)."""
     if not item.feasible:
@@ -45,7 +46,7 @@ def test_quantile_on_a_sample_is_moved_into_a_gap():
     on_sample = float(np.quantile(speeds, q))
     assert on_sample == speeds[0]  # the near miss: the plain quantile lands on a sample
 
-    def first_item(eta: float) -> generator.ProblemItem:
+    def first_item(eta: float) -> ProblemItem:
         scenario = make_scenario("random", k=1, m=6, seed=0, eta=eta)
         return generator.problem_set(scenario, period_s=0.05, count=1)[0]
 

@@ -11,7 +11,7 @@ import solvers
 from bench.cli import main as cli
 from bench.paper.robots import STATED, meets
 from bench.paper.sampled import simulate_sampled
-from bench.problems import agreement, generator
+from bench.problems import agreement, generator, sets
 from bench.run.config import GridConfig, SetSpec
 from bench.scenarios import robots as robot_scenarios
 from bench.scenarios.registry import make_scenario
@@ -130,7 +130,7 @@ def test_pose_sets_keep_their_per_arm_targets_on_disk(tmp_path):
     ps = generator.problem_set("ur5_trio", period_s=0.05, count=3)
     assert [it.name for it in ps][0].startswith("ur5_trio-k3-m6-n6-")
     ps.save(tmp_path / "pose.npz")
-    back = generator.ProblemSet.load(tmp_path / "pose.npz")
+    back = sets.ProblemSet.load(tmp_path / "pose.npz")
     for a, b in zip(ps, back, strict=True):
         assert b.qp.v_d.shape == (3, 6)
         np.testing.assert_array_equal(a.qp.targets, b.qp.targets)
@@ -140,7 +140,7 @@ def test_pose_sets_keep_their_per_arm_targets_on_disk(tmp_path):
     data["prev_per_arm"] = data["prev_per_arm"][:-1]
     np.savez(tmp_path / "cut.npz", **data)
     with pytest.raises(ValueError, match="prev_per_arm"):
-        generator.ProblemSet.load(tmp_path / "cut.npz")
+        sets.ProblemSet.load(tmp_path / "cut.npz")
 
 
 def test_the_agreement_set_holds_pose_tasks():

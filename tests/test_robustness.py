@@ -21,7 +21,7 @@ from bench.cli import main as cli
 from bench.measure import metrics
 from bench.paper import sampled, simulate
 from bench.problems import generator
-from bench.problems.generator import ProblemItem, ProblemSet
+from bench.problems.sets import ProblemItem, ProblemSet
 from bench.run import config as plan
 from bench.run import recipes as sets
 from bench.run import runner, store

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bench.problems import budget, cache, margin
-from bench.problems.generator import ProblemSet
+from bench.problems.sets import ProblemSet
 from bench.run import config as plan
 from bench.run import recipes as sets
 from solvers.exact import solve_modules

@@ -25,14 +25,8 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from bench.problems.generator import (
-    HISTORY,
-    ProblemItem,
-    ProblemSet,
-    benchmark_set,
-    concat_sets,
-    problem_set,
-)
+from bench.problems.generator import HISTORY, benchmark_set, concat_sets, problem_set
+from bench.problems.sets import ProblemItem, ProblemSet
 from solvers.exact import solve_module, solve_modules
 from solvers.problem import CoopQP
 

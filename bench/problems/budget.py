@@ -31,8 +31,9 @@ from dataclasses import replace
 import numpy as np
 
 from bench.names import budget_name, parse_problem
-from bench.problems.generator import ProblemItem, ProblemSet, concat_sets, problem_set
+from bench.problems.generator import concat_sets, problem_set
 from bench.problems.margin import feasibility_margin, feasible_scale, kappa_free, least_scale
+from bench.problems.sets import ProblemItem, ProblemSet
 from bench.scenarios.registry import BENCHMARK_PERIOD_S, entry, make_scenario
 from solvers.exact import solve_modules
 from solvers.problem import CoopQP

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from bench.names import set_label
-from bench.problems import budget, conditioning, generator
+from bench.problems import budget, conditioning, generator, sets
 from bench.scenarios import registry as scenarios
 
 BOUNDS = ("benchmark", "paper")
@@ -76,7 +76,7 @@ class SetRecipe:
         return json.loads(json.dumps(asdict(self)))
 
 
-def generate(recipe: SetRecipe) -> generator.ProblemSet:
+def generate(recipe: SetRecipe) -> sets.ProblemSet:
     """The set `recipe` describes, built afresh, every item with its margin and kappa."""
     r = recipe
     if r.robot is not None:
@@ -93,7 +93,7 @@ def generate(recipe: SetRecipe) -> generator.ProblemSet:
     return budget.annotate(pset)
 
 
-def _plain_set(r: SetRecipe) -> generator.ProblemSet:
+def _plain_set(r: SetRecipe) -> sets.ProblemSet:
     """Items one period (or, over a certified span, one stride) apart from t = 0."""
     stride = 1
     if r.span_s is not None:  # spread the items over the certified part of the task
@@ -115,8 +115,8 @@ def cache_dir() -> Path:
 
 
 #: Modules whose code decides a set's problems: their source is part of the cache key.
-SET_SOURCES = ("bench.problems.generator", "bench.problems.budget", "bench.problems.margin",
-               "bench.problems.conditioning", "bench.problems.cache",
+SET_SOURCES = ("bench.problems.generator", "bench.problems.sets", "bench.problems.budget",
+               "bench.problems.margin", "bench.problems.conditioning", "bench.problems.cache",
                "bench.scenarios.registry", "bench.world.robots", "bench.scenarios.robots",
                "bench.world.models", "bench.world.poses", "bench.world.trajectories",
                "solvers.problem", "solvers.exact")
@@ -135,7 +135,7 @@ def cache_path(recipe: SetRecipe) -> Path:
     return cache_dir() / f"{recipe.label}-{cache_key(recipe)}.npz"
 
 
-def build(recipe: SetRecipe, use_cache: bool = True) -> generator.ProblemSet:
+def build(recipe: SetRecipe, use_cache: bool = True) -> sets.ProblemSet:
     """The set of `recipe`, loaded from the cache when it was built before and the cached
     copy passes `load_cached`; rebuilt on any failure (an unwritable cache costs time only)."""
     if not use_cache:
@@ -181,7 +181,7 @@ def expected_bytes(recipe: SetRecipe) -> int:
     return 8 * 3 * recipe.count * joints * (6 + 8) + 16 * 2**20
 
 
-def load_cached(path: Path, recipe: SetRecipe) -> generator.ProblemSet:
+def load_cached(path: Path, recipe: SetRecipe) -> sets.ProblemSet:
     """A cached set, verified before it is trusted: the SHA-256 beside it must match (an edited
     file is rebuilt), the sizes its zip directory and array headers declare must stay under
     `expected_bytes` (checked before anything is read into memory), and every stored solution
@@ -201,14 +201,14 @@ def load_cached(path: Path, recipe: SetRecipe) -> generator.ProblemSet:
             declared += max(info.file_size, int(np.prod(shape)) * dtype.itemsize)
             if declared > cap:
                 raise ValueError(f"{path} declares over {cap} bytes of arrays.")
-    pset = generator.ProblemSet.load(path)
+    pset = sets.ProblemSet.load(path)
     for item in pset:
         if item.solution is not None and not _solves(item):
             raise ValueError(f"{path}: the stored solution of {item.name} does not solve it.")
     return pset
 
 
-def _solves(item: generator.ProblemItem) -> bool:
+def _solves(item: sets.ProblemItem) -> bool:
     qp, x = item.qp, np.asarray(item.solution)
     parts = np.split(x, np.cumsum(qp.ms)[:-1])
     residual = max(float(np.abs(J @ xi - v).max()) for J, xi, v in

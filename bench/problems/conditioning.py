@@ -25,7 +25,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from bench.names import m_label
-from bench.problems.generator import ProblemItem, ProblemSet
+from bench.problems.sets import ProblemItem, ProblemSet
 from bench.world.robots import Arm
 from bench.world.urdf import load_robot
 from solvers.exact import solve_modules

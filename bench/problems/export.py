@@ -33,7 +33,7 @@ _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
 class _Item(Protocol):
-    """What export needs of a `bench.problems.generator.ProblemItem`."""
+    """What export needs of a `bench.problems.sets.ProblemItem`."""
     name: str
     qp: CoopQP
     solution: np.ndarray | None
@@ -176,7 +176,7 @@ def export_problem_set(
     meta: Mapping[str, Any] | None = None,
     time_limit_s: float = 10.0,
 ) -> Export:
-    """Write `problem_set` (a `bench.problems.generator.ProblemSet`, or any of its items) for qpbenchmark.
+    """Write `problem_set` (a `bench.problems.sets.ProblemSet`, or any of its items) for qpbenchmark.
 
     Args:
         problem_set: items with .name, .qp (CoopQP, eq. 5), .solution, .y, .z_box.

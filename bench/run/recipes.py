@@ -6,7 +6,7 @@ from __future__ import annotations
 import functools
 import os
 
-from bench.problems import budget, cache, generator
+from bench.problems import budget, cache, sets
 from bench.problems.cache import MAX_ROBOT_JOINTS, SetRecipe
 from bench.run.config import GridConfig, SetSpec
 from bench.scenarios import registry as scenarios
@@ -102,7 +102,7 @@ def _memory_bytes() -> float:
         return 0.0
 
 
-def build_set(spec: SetSpec, cfg: GridConfig) -> generator.ProblemSet:
+def build_set(spec: SetSpec, cfg: GridConfig) -> sets.ProblemSet:
     """The problem set of one grid point (`recipe`), from the verified cache unless cfg
     turns it off (bench.problems.cache.build)."""
     r = recipe(spec, cfg)
