@@ -229,7 +229,9 @@ class RawDualNet(Raw):
 
 
 class RawBatch(Raw):
-    """solve_in_parallel on the wrapper's batch of per-arm ProxQPs (warm: their own state)."""
+    """solve_in_parallel on the wrapper's batch of per-arm ProxQPs. Warm, as the wrapper: each
+    module's start (x, y, z: the last answer, copied before the clock) written into its
+    results, where ProxQP's WARM_START reads it."""
     def __init__(self, solver, qp: CoopQP) -> None:
         from proxsuite import proxqp
 
@@ -241,8 +243,16 @@ class RawBatch(Raw):
     def load(self, qp):
         return list(zip(qp.jacobians, qp.targets, qp.lower, qp.upper, strict=True))
 
+    def keep(self) -> None:
+        self.start = [(np.array(q.results.x), np.array(q.results.y), np.array(q.results.z))
+                      for q in self.batch.qps]
+
     def call(self, data, warm):
         self.pb._load(self.batch, data, warm)
+        if warm:
+            for q, (x, y, z) in zip(self.batch.qps, self.start, strict=True):
+                r = q.results
+                r.x[:], r.y[:], r.z[:] = x, y, z
         self.solve_all(qps=self.batch.batch, num_threads=self.threads)
 
 
