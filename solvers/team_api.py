@@ -11,10 +11,14 @@
 - v: (n,) for all arms (the paper's v_d) or (k, n), row i arm i's task;
 - lower, upper: k arrays (m_i,), or (k, m) arrays.
 
-`solve` copies them into the object's own buffers (`J`, `v`, `lower`, `upper`, padded to
-m_max = max m_i: a padded joint has J = 0 and bounds [0, 0]), checks them, makes one compiled
-call and returns x (sum m_i,), a view of the object's buffer that the next solve overwrites.
-A controller may also write into those buffers itself and call `solve()` with no arguments.
+`solve` is one compiled call (`solvers._team_calls`): it copies them into the object's own
+buffers (`J`, `v`, `lower`, `upper`, padded to m_max = max m_i: a padded joint has J = 0 and
+bounds [0, 0]), checks them, sets the start state, runs the team and returns x (sum m_i,), a
+view of the object's buffer that the next solve overwrites. Per-arm float64 arrays (any
+layout, in a list or tuple) go straight into the compiled call (its entry, compiled once per
+team size); stacked arrays and other input (lists of numbers, integer arrays) are converted
+and copied in Python first. A controller may also write into those buffers itself and call
+`solve()` with no arguments.
 Bad input (a wrong shape, NaN or inf, lower > upper) is one ValueError sentence, raised before
 the solver runs: the history is left as it was (a wrong shape copies nothing; data with NaN
 stays in the buffers until the next one is copied in).
@@ -34,8 +38,10 @@ from typing import Any
 import daqp
 import numba
 import numpy as np
+from numba import types
 from numba.core.registry import CPUDispatcher
 
+from solvers import _team_calls as calls
 from solvers import _team_kernels as team
 
 STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
@@ -49,6 +55,35 @@ def compiled(kernel: CPUDispatcher, args: tuple) -> Any:
     """The compiled function of `kernel` for the types of `args` (compiled here if new):
     calling it skips numba's per-call type dispatch (~0.3 us)."""
     sig = tuple(numba.typeof(a) for a in args)
+    if sig not in kernel.overloads:
+        kernel.compile(sig)
+    return kernel.overloads[sig].entry_point
+
+
+_F64 = np.dtype(np.float64)
+_READ = {d: types.Array(types.float64, d, "A", readonly=True) for d in (1, 2)}
+
+
+def _seq(value: Any) -> Any:
+    return tuple(value) if type(value) is list else value
+
+
+def _plain(parts: Any, ndim: int, k: int) -> bool:
+    """Whether `parts` is a tuple of k float64 arrays of `ndim` dimensions (any layout): what
+    the compiled entry may unbox (it checks neither types nor the tuple's length itself)."""
+    if type(parts) is not tuple or len(parts) != k:
+        return False
+    for p in parts:
+        if type(p) is not np.ndarray or p.dtype is not _F64 or p.ndim != ndim:
+            return False
+    return True
+
+
+def per_arm(kernel: CPUDispatcher, k: int, vdim: int, rest: tuple) -> Any:
+    """The compiled entry of `kernel` for k per-arm parts (J_i 2-D, bounds 1-D: tuples of
+    float64 arrays of any layout), v of `vdim` dimensions and the team's own `rest`."""
+    sig = (types.UniTuple(_READ[2], k), _READ[vdim], types.UniTuple(_READ[1], k),
+           types.UniTuple(_READ[1], k), *(numba.typeof(a) for a in rest))
     if sig not in kernel.overloads:
         kernel.compile(sig)
     return kernel.overloads[sig].entry_point
@@ -71,6 +106,7 @@ class TeamBuffers:
         self._Jv = [self.J[i, :, :m] for i, m in enumerate(self.ms)]
         self._lov = [self.lower[i, :m] for i, m in enumerate(self.ms)]
         self._hiv = [self.upper[i, :m] for i, m in enumerate(self.ms)]
+        self._entries: list[Any] = [None, None, None]  # per-arm entries, by v's dimensions
 
     def copy_in(self, J: Any, v: Any, lower: Any, upper: Any) -> None:
         """J, v, bounds into the buffers; every shape is checked (a ValueError sentence)
@@ -110,16 +146,29 @@ class TeamBuffers:
                                  f"{part.shape}.")
             pairs.append((dst, part))
 
-    def check(self, W: np.ndarray) -> None:
-        """NaN, inf or lower > upper anywhere: one ValueError sentence naming the arm."""
-        code = self._check(self.J, self.lower, self.upper, self.v, W)
-        if code:
-            i, kind = divmod(code, 8)
-            raise ValueError(_FAULTS[kind].format(i=i) + "; the team was not solved.")
+    def given(self, kernel: CPUDispatcher, J: Any, v: Any, lower: Any, upper: Any,
+              rest: tuple) -> int | None:
+        """`kernel(J, v, lower, upper, *rest)` through its compiled entry where J, lower and
+        upper are per-arm tuples of float64 arrays and v one (1-D or 2-D); None otherwise (the
+        caller copies them in Python). Compiled once per kernel, team size and v's dimensions."""
+        if type(v) is not np.ndarray or v.dtype is not _F64 or not 1 <= v.ndim <= 2 or \
+                not (_plain(J, 2, self.k) and _plain(lower, 1, self.k) and
+                     _plain(upper, 1, self.k)):
+            return None
+        entry = self._entries[v.ndim]
+        if entry is None:
+            entry = self._entries[v.ndim] = per_arm(kernel, self.k, v.ndim, rest)
+        return entry(J, v, lower, upper, *rest)
 
-    def _check(self, *args: np.ndarray) -> int:
-        self._check = compiled(team.check_inputs, args)  # once: then the entry itself
-        return self._check(*args)
+    def fault(self, code: int, J: Any, v: Any, lower: Any, upper: Any) -> None:
+        """Raise the ValueError sentence of a compiled call's fault code (8 i + kind, negated):
+        a shape that does not fit is named by `copy_in`'s own check."""
+        i, kind = divmod(-code, 8)
+        if kind == calls.SHAPE:
+            self.copy_in(J, v, lower, upper)  # raises: it names the part
+            raise ValueError("the team's input does not fit its shape; the team was not "
+                             "solved.")
+        raise ValueError(_FAULTS[kind].format(i=i) + "; the team was not solved.")
 
 
 class NetworkTeam(TeamBuffers):
@@ -151,11 +200,19 @@ class NetworkTeam(TeamBuffers):
         B[team.MEASURE] = float(latency)
         self.limit(time_limit_s)
         self.kernel = team.team if threads is None else team.team_parallel
+        self._given = calls.solve_given if threads is None else calls.solve_given_parallel
+        self._rest = (self.J, self.lower, self.upper, self.v, self.B, self.W)
         self.periods = 0
 
     def _call(self, *args: np.ndarray) -> None:
+        """The team kernel alone on (J, lower, upper, v, B, W) (its compiled entry)."""
         self._call = compiled(self.kernel, args)  # once: then the entry itself
         self._call(*args)
+
+    def _own(self, *args: Any) -> int:
+        own = calls.solve_own if self.threads is None else calls.solve_own_parallel
+        self._own = compiled(own, args)  # once: then the entry itself
+        return self._own(*args)
 
     def limit(self, seconds: float | None) -> None:
         """The time limit of each solve (None: none)."""
@@ -165,27 +222,23 @@ class NetworkTeam(TeamBuffers):
         """Forget the history: the next solve starts cold (lambda = 0)."""
         self.periods = 0
 
-    def start(self) -> None:
-        """The start state of this period from the history (cold, lambda_k, or predicted)."""
-        B, periods = self.B, self.periods
-        if periods == 0:
-            self._lam[:] = 0.0
-        elif periods == 1:
-            self._prev[:] = self._lam  # lambda_{k-1} for the next period's prediction
-        B[team.PREDICT] = float(periods >= 2)
-
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
-        if J is not None:
-            self.copy_in(J, v, lower, upper)
-        if self.checks:
-            self.check(self.W)
-        self.start()
         if self.threads is not None:
             numba.set_num_threads(self.threads)
-        self._call(self.J, self.lower, self.upper, self.v, self.B, self.W)
-        self.periods = 0 if self.B[team.STATUS] == 1 else self.periods + 1
+        code = None
+        if J is not None:
+            J, lower, upper = _seq(J), _seq(lower), _seq(upper)
+            code = self.given(self._given, J, v, lower, upper, self._rest + (self.periods,))
+            if code is None:  # stacked, or not float64 arrays: copied in Python
+                self.copy_in(J, v, lower, upper)
+        if code is None:
+            code = self._own(self.J, self.lower, self.upper, self.v, self.B, self.W,
+                             self.periods, self.checks)
+        if code < 0:
+            self.fault(code, J, v, lower, upper)
+        self.periods = 0 if code == team.INFEASIBLE else self.periods + 1
         return self._x
 
     @property
@@ -237,8 +290,11 @@ class TeamResult:
 
 class DaqpTeam(TeamBuffers):
     """DAQP on the same QP (5) through one `daqp.Model` on preallocated buffers: H = I, f = 0,
-    A = blockdiag(J_i), the simple bounds, then the equalities (sense 5); each solve updates
-    A and the bounds in place and resumes from the Model's own last working set.
+    A = blockdiag(J_i), the simple bounds, then the equalities (sense 5). The Model reads these
+    buffers in place: each solve writes the changed entries only (J_i's block of A, the
+    bounds), hands DAQP only the parts that changed (`Model.update` takes whole arrays: A when
+    some J_i changed, the bounds when some bound or v_i did) and resumes from the Model's own
+    last working set.
 
     settings: DAQP's own (default primal_tol = dual_tol = tol).
     """
@@ -254,8 +310,8 @@ class DaqpTeam(TeamBuffers):
         self.sense[N:] = 5
         self.model = daqp.Model()
         self.model.settings = {"primal_tol": tol, "dual_tol": tol, **settings}
-        self._W = team.workspace(self.ms, self.n)[1]
-        self._cols = np.cumsum((0,) + self.ms)
+        W = team.workspace(self.ms, self.n)[1]
+        self._rest = (self.J, self.lower, self.upper, self.v, W, self.A, self.bu, self.bl)
         self._set, self._cold = False, True
         self.x, self.lam, self.mu = np.zeros(N), np.zeros(kn), np.zeros(N)
         self.flag, self.iterations = 0, 0
@@ -264,23 +320,23 @@ class DaqpTeam(TeamBuffers):
         """Forget the working set: the next solve starts from the equalities alone."""
         self._cold = True
 
-    def load(self) -> None:
-        """The buffers into DAQP's A and bounds (blockdiag J_i; bounds then v_i twice)."""
-        n, N, c = self.n, self.N, self._cols
-        for i, m in enumerate(self.ms):
-            self.A[i * n:(i + 1) * n, c[i]:c[i + 1]] = self.J[i, :, :m]
-            self.bu[c[i]:c[i + 1]] = self.upper[i, :m]
-            self.bl[c[i]:c[i + 1]] = self.lower[i, :m]
-        self.bu[N:] = self.v.ravel()
-        self.bl[N:] = self.bu[N:]
+    def _own(self, *args: Any) -> int:
+        self._own = compiled(calls.dense_own, args)  # once: then the entry itself
+        return self._own(*args)
 
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
+        code = None
         if J is not None:
-            self.copy_in(J, v, lower, upper)
-        self.check(self._W)
-        self.load()
+            J, lower, upper = _seq(J), _seq(lower), _seq(upper)
+            code = self.given(calls.dense_given, J, v, lower, upper, self._rest)
+            if code is None:  # stacked, or not float64 arrays: copied in Python
+                self.copy_in(J, v, lower, upper)
+        if code is None:
+            code = self._own(*self._rest)
+        if code < 0:
+            self.fault(code, J, v, lower, upper)
         if not self._set:
             flag, _ = self.model.setup(self.H, self.f, self.A, self.bu, self.bl, self.sense)
             if flag < 0:  # e.g. -6: an overdetermined start (fixed joints); no answer
@@ -288,8 +344,10 @@ class DaqpTeam(TeamBuffers):
                 self.x = np.full(self.N, np.nan)
                 return self.x
             self._set = True
-        else:
-            self.model.update(A=self.A, bupper=self.bu, blower=self.bl,
+        elif code or self._cold:  # DAQP reads our A and bounds: only what changed
+            bounds = self.bu if code & 2 else None
+            self.model.update(A=self.A if code & 1 else None, bupper=bounds,
+                              blower=None if bounds is None else self.bl,
                               sense=self.sense if self._cold else None)
         x, _, self.flag, info = self.model.solve()
         lam, N = info["lam"], self.N

@@ -163,3 +163,52 @@ def test_daqp_team_matches_the_exact_answer_and_resumes_its_working_set():
 def test_bad_team_shape_is_an_error():
     with pytest.raises(ValueError, match="m_i >= n"):
         NetworkTeam((2, 6), n=3)
+
+
+def test_any_layout_and_any_number_type_give_the_same_answer():
+    """Per-arm float64 arrays of any layout take the compiled copy-in; lists and integer
+    arrays the Python one: the same bits either way, along the same path."""
+    qps = path(4)
+    ref, other = NetworkTeam(qps[0].ms), NetworkTeam(qps[0].ms)
+    for s, qp in enumerate(qps):
+        J, v, lo, hi = data(qp)
+        lo = [np.round(b) for b in lo]  # integral values: an integer copy is the same bound
+        x = ref.solve(J, v, lo, hi).copy()
+        if s == 0:  # Fortran order and a strided view
+            J = [np.asfortranarray(J[0]), np.repeat(J[1], 2, axis=1)[:, ::2], J[2]]
+        elif s == 1:  # integer bounds
+            lo = [b.astype(np.int64) for b in lo]
+        elif s == 2:  # plain Python lists of numbers
+            J, v, hi = [a.tolist() for a in J], v.tolist(), [b.tolist() for b in hi]
+        assert np.array_equal(other.solve(J, v, lo, hi), x), s
+        assert other.iterations == ref.iterations
+
+
+class Spy:
+    """A daqp.Model's stand-in that records which parts each update hands over."""
+
+    def __init__(self, model) -> None:
+        self.model, self.updates = model, []
+
+    def __getattr__(self, name):
+        return getattr(self.model, name)
+
+    def update(self, **parts):
+        self.updates.append({key for key, value in parts.items() if value is not None})
+        return self.model.update(**parts)
+
+
+def test_daqp_team_hands_over_only_what_changed():
+    from solvers.exact import exact_solve
+
+    qps = path(3, eta=0.45)
+    thin = DaqpTeam(qps[0].ms, tol=1e-9)
+    thin.model = spy = Spy(thin.model)
+    J, v, lo, hi = data(qps[0])
+    thin.solve(J, v, lo, hi)  # the set-up
+    wider = [b + 0.05 for b in hi]
+    for case in (qps[0], CoopQP(J, v, lo, wider), qps[1]):
+        x = thin.solve(*data(case))
+        assert thin.status == "optimal" and np.max(np.abs(x - exact_solve(case).x)) < 1e-7
+    # the same data again: no update; wider bounds: the bounds alone; a new J: A and bounds
+    assert spy.updates == [{"bupper", "blower"}, {"A", "bupper", "blower"}]

@@ -1,0 +1,172 @@
+"""The thin controller API's compiled calls (`solvers.team_api`): a caller's J_i, v and bounds
+copied into a team's padded buffers and checked, the start state set from the history, and
+the team kernel of `solvers._team_kernels` run, all in one call per period; and the same
+buffers written into a dense QP's data (DAQP's A and bounds), only where they changed.
+
+A caller's parts come as per-arm tuples (J_i (n, m_i), bounds (m_i,)) or stacked arrays
+((k, n, m), (k, m)); `parts[i]` is arm i's either way, so one function serves both. Faults
+are returned as codes, never raised: 8 i + kind for arm i (`SHAPE` or a kind of
+`check_inputs`), negated where a status code is returned otherwise.
+
+numba caches each function with its own file: after editing `solvers._team_kernels` or
+`solvers._dualnet_kernels`, delete the cache (solvers/__pycache__/*.nbi, *.nbc) so these
+calls are compiled again with the kernels they inline.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from solvers._team_kernels import (
+    PREDICT,
+    STATUS,
+    check_inputs,
+    layout,
+    team,
+    team_parallel,
+)
+
+#: The fault kind of parts whose shapes do not fit the team (nothing is copied then).
+SHAPE = 5
+
+
+@njit(cache=True)
+def _fits(Js, v, los, his, J, W):
+    """Whether k parts J_i (n, m_i), bounds (m_i,) and v (n,) or (k, n) fit the team."""
+    k, n, _ = J.shape
+    if len(Js) != k or len(los) != k or len(his) != k or v.shape[-1] != n:
+        return False
+    if v.ndim == 2 and v.shape[0] != k:
+        return False
+    for i in range(k):
+        m = W[i, 0]
+        if Js[i].shape[0] != n or Js[i].shape[1] != m or los[i].shape[0] != m or \
+                his[i].shape[0] != m:
+            return False
+    return True
+
+
+@njit(cache=True)
+def load_arms(Js, v, los, his, J, lo, hi, V, W):
+    """Copy a caller's J_i, v and bounds (per-arm tuples or stacked arrays) into the team's
+    padded buffers, then `check_inputs`: 0, or the fault as 8 i + kind (`SHAPE`: nothing was
+    copied)."""
+    if not _fits(Js, v, los, his, J, W):
+        return SHAPE
+    k, n, _ = J.shape
+    rows = np.atleast_2d(v)
+    shared = v.ndim == 1
+    for i in range(k):
+        m = W[i, 0]
+        Ji, a, b = Js[i], los[i], his[i]
+        for r in range(n):
+            V[i, r] = rows[0, r] if shared else rows[i, r]
+            for j in range(m):
+                J[i, r, j] = Ji[r, j]
+        for j in range(m):
+            lo[i, j] = a[j]
+            hi[i, j] = b[j]
+    return check_inputs(J, lo, hi, V, W)
+
+
+@njit(cache=True)
+def begin(J, B, W, periods):
+    """The start state from the history of `periods` solves since the last cold start: 0
+    (lambda = 0), 1 (lambda_k, which becomes lambda_{k-1}) or more (the guarded prediction)."""
+    k, n, width = J.shape
+    at = layout(k, n, W[k - 1, 0] + W[k - 1, 1], width)
+    y0, prev0 = at[0], at[8]
+    if periods == 0:
+        B[y0:y0 + k * n] = 0.0
+    elif periods == 1:
+        B[prev0:prev0 + k * n] = B[y0:y0 + k * n]
+    B[PREDICT] = 1.0 if periods >= 2 else 0.0
+
+
+@njit(cache=True)
+def solve_given(Js, v, los, his, J, lo, hi, V, B, W, periods):
+    """`load_arms`, `begin` and `team` in one call: the team's status code, or -fault."""
+    fault = load_arms(Js, v, los, his, J, lo, hi, V, W)
+    if fault != 0:
+        return -fault
+    begin(J, B, W, periods)
+    team(J, lo, hi, V, B, W)
+    return int(B[STATUS])
+
+
+@njit(cache=True)
+def solve_given_parallel(Js, v, los, his, J, lo, hi, V, B, W, periods):
+    """`solve_given` with `team_parallel`."""
+    fault = load_arms(Js, v, los, his, J, lo, hi, V, W)
+    if fault != 0:
+        return -fault
+    begin(J, B, W, periods)
+    team_parallel(J, lo, hi, V, B, W)
+    return int(B[STATUS])
+
+
+@njit(cache=True)
+def solve_own(J, lo, hi, V, B, W, periods, check):
+    """`solve_given` on the data already in the buffers (`check`: `check_inputs` first)."""
+    fault = check_inputs(J, lo, hi, V, W) if check else 0
+    if fault != 0:
+        return -fault
+    begin(J, B, W, periods)
+    team(J, lo, hi, V, B, W)
+    return int(B[STATUS])
+
+
+@njit(cache=True)
+def solve_own_parallel(J, lo, hi, V, B, W, periods, check):
+    """`solve_own` with `team_parallel`."""
+    fault = check_inputs(J, lo, hi, V, W) if check else 0
+    if fault != 0:
+        return -fault
+    begin(J, B, W, periods)
+    team_parallel(J, lo, hi, V, B, W)
+    return int(B[STATUS])
+
+
+@njit(cache=True)
+def dense_blocks(J, lo, hi, V, W, A, bu, bl):
+    """The team's buffers into a dense QP's data (A = blockdiag J_i (k n, N), bounds, then
+    v_i as equality bounds), writing only what differs: bit 1 set when A changed, bit 2 when
+    a bound did."""
+    k, n, _ = J.shape
+    N = W[k - 1, 0] + W[k - 1, 1]
+    changed = 0
+    for i in range(k):
+        m, off = W[i, 0], W[i, 1]
+        for r in range(n):
+            for j in range(m):
+                if A[i * n + r, off + j] != J[i, r, j]:
+                    A[i * n + r, off + j] = J[i, r, j]
+                    changed |= 1
+            row = N + i * n + r
+            if bu[row] != V[i, r] or bl[row] != V[i, r]:
+                bu[row] = bl[row] = V[i, r]
+                changed |= 2
+        for j in range(m):
+            if bu[off + j] != hi[i, j] or bl[off + j] != lo[i, j]:
+                bu[off + j], bl[off + j] = hi[i, j], lo[i, j]
+                changed |= 2
+    return changed
+
+
+@njit(cache=True)
+def dense_given(Js, v, los, his, J, lo, hi, V, W, A, bu, bl):
+    """`load_arms` then `dense_blocks`: the changed bits, or -fault."""
+    fault = load_arms(Js, v, los, his, J, lo, hi, V, W)
+    if fault != 0:
+        return -fault
+    return dense_blocks(J, lo, hi, V, W, A, bu, bl)
+
+
+@njit(cache=True)
+def dense_own(J, lo, hi, V, W, A, bu, bl):
+    """`dense_given` on the data already in the buffers."""
+    fault = check_inputs(J, lo, hi, V, W)
+    if fault != 0:
+        return -fault
+    return dense_blocks(J, lo, hi, V, W, A, bu, bl)
