@@ -97,6 +97,14 @@ def test_report_has_titled_tables_and_plots(written: tuple[Path, str]) -> None:
         p.name for p in results_dir.glob("*.png")}
 
 
+def test_report_of_the_test_data_is_unchanged(written: tuple[Path, str]) -> None:
+    """The hand-made rows' report equals the one the code wrote before its reading and
+    resampling were made cheaper (tests/data/report_golden/hand.md; seeds fixed)."""
+    from test_report_golden import GOLDEN, assert_same_text
+
+    assert_same_text(written[1], GOLDEN / "hand.md")
+
+
 def test_success_follows_the_rows(written: tuple[Path, str]) -> None:
     _, text = written
     # dualnet fails the 2 k=8 problems of 14 at mid in each mode: 12/14 = 85.71 %

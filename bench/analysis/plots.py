@@ -140,8 +140,15 @@ def performance_profile(df: pd.DataFrame) -> tuple[dict[str, np.ndarray], np.nda
     finite = ratios.to_numpy()[np.isfinite(ratios.to_numpy())]
     top = max(2.0, float(finite.max()) * 1.5) if finite.size else 10.0
     taus = np.logspace(0.0, math.log10(top), 200)
-    profile = {s: np.array([(ratios[s] <= tau).mean() for tau in taus]) for s in ratios}
+    profile = {s: _share_within(ratios[s].to_numpy(dtype=float), taus) for s in ratios}
     return profile, taus
+
+
+def _share_within(ratios: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """The share of `ratios` (NaN: not run there, counted as not solved) at most each tau:
+    one sort and a search instead of a comparison per tau."""
+    ranked = np.sort(ratios[~np.isnan(ratios)])
+    return np.searchsorted(ranked, taus, side="right") / ratios.size
 
 
 def plot_profile(df: pd.DataFrame, preset: str, path: Path) -> bool:

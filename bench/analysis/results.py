@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from bench.measure.metrics import success_rule
 from bench.run.rows import (
     BOOLEANS,
     COLUMNS,
@@ -169,16 +170,15 @@ def _check_cells(path: Path, df: pd.DataFrame) -> None:
 
 
 def recompute_success(df: pd.DataFrame) -> pd.Series:
-    """metrics.is_success per row: on a feasible problem found and the three residuals
-    within the preset's eps_abs; on an infeasible one status "infeasible" and nothing found.
-    A preset this version does not know keeps the CSV's own success."""
-    tol = df["preset"].map(lambda s: PRESETS[s].eps_abs if s in PRESETS else math.nan)
-    ok = df["found"].copy()
-    for col in RESIDUALS:
-        ok &= pd.to_numeric(df[col], errors="coerce").fillna(math.inf) <= tol
-    infeasible_ok = (df["status"] == "infeasible") & ~df["found"]
-    rule = ok.where(df["feasible"], infeasible_ok)
-    return rule.where(tol.notna(), df["success"]).astype(bool)
+    """`bench.measure.metrics.success_rule` per row, the rule the harness judged each solve
+    by: on a feasible problem found, status "optimal", and the three residuals of eq. (6) and
+    the bound violation within the preset's eps_abs; on an infeasible one status "infeasible"
+    and nothing found. A preset this version does not know keeps the CSV's own success."""
+    tol = df["preset"].map({name: p.eps_abs for name, p in PRESETS.items()}).astype(float)
+    rule = success_rule(df["found"], df["status"], df["primal_residual"], df["dual_residual"],
+                        df["duality_gap"], df["bound_violation"], df["feasible"],
+                        tol.to_numpy())
+    return pd.Series(rule, index=df.index).where(tol.notna(), df["success"]).astype(bool)
 
 
 #: Largest meta JSON read, bytes (a run writes a few kB; anything this size is not one).

@@ -9,19 +9,22 @@ multiplicity each resample gives each unit (a weighted mean, shifted geometric m
 quantile), so all solvers of a group are resampled on the same draw of units, which is what a
 rank interval needs.
 
-scipy.stats.bootstrap draws the resamples (of the units' ids, percentile method, seeded); what
-it cannot do is resample clusters of unequal size or several solvers on one draw, so the
-statistic turns each resample of ids into unit weights by hand.
+The resamples are the draws scipy.stats.bootstrap makes of the units' ids (percentile method,
+seeded, in batches), made here directly as unit multiplicities: what scipy cannot do is
+resample clusters of unequal size or several solvers on one draw, and counting its resampled
+ids against every id costs ids x ids per resample (gigabytes at a thousand sets).
 """
 
 from __future__ import annotations
 
-import warnings
+import functools
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from scipy import sparse
 from scipy import stats as scipy_stats
 
 __all__ = ["BLOCK", "Design", "MIN_CLUSTERS", "Sample", "cluster_interval", "design",
@@ -87,6 +90,26 @@ class Sample:
         keep = np.isfinite(v)
         return cls(v[keep], u[keep])
 
+    @functools.cached_property
+    def ranked(self) -> tuple[np.ndarray, np.ndarray]:
+        """The values in ascending order (stable: ties keep their order) and their units."""
+        order = np.argsort(self.values, kind="stable")
+        return self.values[order], self.units[order]
+
+    @functools.cached_property
+    def _members(self) -> dict[tuple[int, int], sparse.csr_array]:
+        return {}
+
+    def members(self, n_units: int, size: int) -> sparse.csr_array:
+        """Blocks of `size` consecutive ranked values x units: how many values of each unit
+        each block holds (kept with the sample: every batch of resamples uses it)."""
+        if (n_units, size) not in self._members:
+            n = self.values.size
+            self._members[n_units, size] = sparse.csr_array(
+                (np.ones(n, dtype=np.int64), (np.arange(n) // size, self.ranked[1])),
+                shape=(-(-n // size), n_units))
+        return self._members[n_units, size]
+
 
 def weighted(sample: Sample, counts: np.ndarray, kind: str, q: float = 0.5,
              shift: float = 0.0) -> np.ndarray:
@@ -94,10 +117,11 @@ def weighted(sample: Sample, counts: np.ndarray, kind: str, q: float = 0.5,
     "sgm" (shifted geometric mean, `shift`), "median" (np.median's under unit weights) or
     "quantile" (`q`, inverted CDF: the least value whose weighted share reaches q). NaN where
     a resample leaves the solver no value."""
-    counts = np.asarray(counts, dtype=float)
+    counts = np.asarray(counts)
     if sample.values.size == 0:
         return np.full(counts.shape[:-1], np.nan)
     if kind in ("mean", "sgm"):
+        counts = counts.astype(float)
         v = np.log(sample.values + shift) if kind == "sgm" else sample.values
         n_units = counts.shape[-1]
         sums = np.bincount(sample.units, weights=v, minlength=n_units)
@@ -106,41 +130,84 @@ def weighted(sample: Sample, counts: np.ndarray, kind: str, q: float = 0.5,
             mean = (counts @ sums) / (counts @ sizes)
         return np.exp(mean) - shift if kind == "sgm" else mean
     if kind in ("quantile", "median"):
-        order = np.argsort(sample.values, kind="stable")
-        w = counts[..., sample.units[order]]
-        cum = np.cumsum(w, axis=-1)
-        total = cum[..., -1:]
-        last = sample.values.size - 1
+        ranked = sample.ranked[0]
         at = 0.5 if kind == "median" else q
-        out = sample.values[order][np.minimum((cum < at * total).sum(axis=-1), last)]
+        cum = _Cumulative(sample, counts.reshape(-1, counts.shape[-1]))
+        x = at * cum.total
+        last = ranked.size - 1
+        out = ranked[np.minimum(cum.count(x, below=True), last)]
         if kind == "median":  # the midpoint of the two middle values, as np.median
-            upper = sample.values[order][np.minimum((cum <= at * total).sum(axis=-1), last)]
-            out = 0.5 * (out + upper)
-        return np.where(total[..., 0] > 0, out, np.nan)
+            out = 0.5 * (out + ranked[np.minimum(cum.count(x, below=False), last)])
+        return np.where(cum.total > 0, out, np.nan).reshape(counts.shape[:-1])
     raise ValueError(f"unknown statistic {kind!r}; use mean, sgm, median or quantile.")
+
+
+class _Cumulative:
+    """The weighted cumulative count along values in ascending order, each value weighted by
+    its unit's multiplicity in each resample (`counts`: rows x n_units), without forming it
+    for every value: its sums at the ends of blocks of about sqrt(n) values come from one
+    sparse product (exact: sums of integers), and only the block where a threshold is crossed
+    is summed value by value."""
+
+    def __init__(self, sample: Sample, counts: np.ndarray) -> None:
+        self.units, self.counts, self.n = sample.ranked[1], counts, sample.values.size
+        self.size = max(1, math.isqrt(self.n))
+        member = sample.members(counts.shape[-1], self.size)
+        self.ends = np.cumsum((member @ counts.T).T, axis=1)  # rows x blocks
+        self.total = self.ends[:, -1]
+
+    def count(self, x: np.ndarray, below: bool) -> np.ndarray:
+        """Per row: how many values have a cumulative count < x (`below`) or <= x there
+        (the cumulative count never falls, so these are the values before a crossing)."""
+        ends = self.ends
+        block = ((ends < x[:, None]) if below else (ends <= x[:, None])).sum(axis=1)
+        at = np.minimum(block, ends.shape[1] - 1)
+        start = at * self.size
+        pos = start[:, None] + np.arange(self.size)
+        inside = pos < self.n
+        rows = np.arange(ends.shape[0])[:, None]
+        weights = np.where(inside, self.counts[rows, self.units[np.minimum(pos, self.n - 1)]],
+                           0.0)
+        before = np.where(at > 0, ends[rows[:, 0], np.maximum(at - 1, 0)], 0.0)
+        cum = before[:, None] + np.cumsum(weights, axis=1)
+        hits = inside & ((cum < x[:, None]) if below else (cum <= x[:, None]))
+        return np.where(block < ends.shape[1], start + hits.sum(axis=1), self.n)
+
+
+#: Resamples drawn and evaluated at a time (scipy.stats.bootstrap's `batch` of the same draws).
+BATCH = 500
+
+
+@functools.lru_cache(maxsize=8)
+def resample_counts(n_units: int, resamples: int = RESAMPLES, seed: int = SEED
+                    ) -> tuple[np.ndarray, ...]:
+    """The unit multiplicities of every resample, in batches of BATCH (each (rows, n_units),
+    int64, read-only): the draws scipy.stats.bootstrap makes of the ids 0..n_units-1 with
+    `rng=np.random.default_rng(seed)` and `batch=BATCH` (one `integers(0, n_units, (rows,
+    n_units))` per batch), counted with one bincount rather than an ids x ids comparison.
+    Cached: every group of the same size is resampled on the same draws."""
+    rng = np.random.default_rng(seed)
+    batches = []
+    for start in range(0, resamples, BATCH):
+        rows = min(BATCH, resamples - start)
+        ids = rng.integers(0, n_units, (rows, n_units), dtype="int64")
+        flat = (ids + n_units * np.arange(rows)[:, None]).ravel()
+        counts = np.bincount(flat, minlength=rows * n_units).reshape(rows, n_units)
+        counts.flags.writeable = False
+        batches.append(counts)
+    return tuple(batches)
 
 
 def distribution(stat: Callable[[np.ndarray], np.ndarray], n_units: int,
                  resamples: int = RESAMPLES, seed: int = SEED) -> np.ndarray:
     """The bootstrap distribution (outputs, resamples) of `stat`, a function of the unit
-    multiplicities (resamples, n_units) -> (outputs, resamples); NaN with fewer than 2 units
-    (nothing to resample)."""
-    ids = np.arange(n_units)
+    multiplicities (resamples, n_units) -> (outputs, resamples), evaluated a batch at a time
+    (`resample_counts`); NaN with fewer than 2 units (nothing to resample)."""
     if n_units < 2:
         point = np.asarray(stat(np.ones((1, max(n_units, 1)))))
         return np.full((point.shape[0], resamples), np.nan)
-
-    def statistic(sample: np.ndarray, axis: int = -1) -> np.ndarray:
-        sample = np.moveaxis(sample, axis, -1)
-        counts = (sample[..., None] == ids).sum(axis=-2)
-        return np.asarray(stat(counts))
-
-    with warnings.catch_warnings():  # only the distribution is used: scipy's own interval
-        warnings.simplefilter("ignore", scipy_stats.DegenerateDataWarning)  # may be degenerate
-        res = scipy_stats.bootstrap((ids,), statistic, n_resamples=resamples, batch=500,
-                                    vectorized=True, method="percentile",
-                                    rng=np.random.default_rng(seed))
-    return np.atleast_2d(res.bootstrap_distribution)
+    parts = [np.asarray(stat(c)) for c in resample_counts(n_units, resamples, seed)]
+    return np.atleast_2d(np.concatenate(parts, axis=-1))
 
 
 def cluster_interval(values: pd.Series, problems: pd.Series, kind: str, q: float = 0.5,

@@ -1,0 +1,99 @@
+"""bench.analysis.stats: the resamples are scipy.stats.bootstrap's own draws, counted per unit
+without the ids x ids comparison, evaluated a batch at a time.
+
+The values here are TEST DATA (seeded random numbers), not measurements.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats as scipy_stats
+
+from bench.analysis import stats
+
+
+def _scipy_distribution(values: np.ndarray, units: np.ndarray, n_units: int, kind: str,
+                        seed: int, resamples: int) -> np.ndarray:
+    """The distribution the way it was first drawn: scipy.stats.bootstrap of the ids, each
+    resample's counts found by comparing its ids with every id."""
+    ids = np.arange(n_units)
+    sample = stats.Sample(values, units)
+
+    def statistic(draw: np.ndarray, axis: int = -1) -> np.ndarray:
+        counts = (np.moveaxis(draw, axis, -1)[..., None] == ids).sum(axis=-2)
+        return stats.weighted(sample, counts, kind, shift=1e-5)[None]
+
+    res = scipy_stats.bootstrap((ids,), statistic, n_resamples=resamples, batch=stats.BATCH,
+                                vectorized=True, method="percentile",
+                                rng=np.random.default_rng(seed))
+    return np.atleast_2d(res.bootstrap_distribution)
+
+
+@pytest.mark.parametrize("kind", ["mean", "sgm", "median", "quantile"])
+@pytest.mark.parametrize("n_units", [2, 7, 40])
+def test_distribution_is_scipys_bootstrap_bit_for_bit(kind: str, n_units: int) -> None:
+    rng = np.random.default_rng(n_units)
+    units = rng.integers(0, n_units, size=5 * n_units)
+    values = rng.lognormal(-10, 1, size=units.size)
+    sample = stats.Sample(values, units)
+    resamples = 1200  # three batches, the last one short
+    ours = stats.distribution(lambda c: stats.weighted(sample, c, kind, shift=1e-5)[None],
+                              n_units, resamples=resamples, seed=3)
+    want = _scipy_distribution(values, units, n_units, kind, 3, resamples)
+    assert ours.shape == (1, resamples)
+    np.testing.assert_array_equal(ours, want)
+    other = stats.distribution(lambda c: stats.weighted(sample, c, kind, shift=1e-5)[None],
+                               n_units, resamples=resamples, seed=4)
+    assert not np.array_equal(other, want)  # the seed matters: the match is not vacuous
+
+
+def test_resample_counts_sum_to_the_units_and_are_cached_read_only() -> None:
+    batches = stats.resample_counts(9, resamples=1100, seed=0)
+    assert [b.shape for b in batches] == [(500, 9), (500, 9), (100, 9)]
+    assert all((b.sum(axis=1) == 9).all() for b in batches)
+    assert stats.resample_counts(9, resamples=1100, seed=0) is batches
+    with pytest.raises(ValueError):
+        batches[0][0, 0] = 3
+
+
+def test_fewer_than_two_units_give_no_interval() -> None:
+    dist = stats.distribution(lambda c: c.sum(axis=-1)[None], 1)
+    assert dist.shape == (1, stats.RESAMPLES) and np.isnan(dist).all()
+    point, lo, hi = stats.cluster_interval(pd.Series([1.0, 2.0]), pd.Series(["a-0", "a-1"]),
+                                           "mean")
+    assert point == 1.5 and np.isnan(lo) and np.isnan(hi)
+
+
+def _direct(sample: stats.Sample, counts: np.ndarray, kind: str, q: float) -> np.ndarray:
+    """The weighted quantile as first written: the cumulative weight at every sorted value."""
+    order = np.argsort(sample.values, kind="stable")
+    cum = np.cumsum(np.asarray(counts, dtype=float)[..., sample.units[order]], axis=-1)
+    total = cum[..., -1:]
+    last = sample.values.size - 1
+    at = 0.5 if kind == "median" else q
+    out = sample.values[order][np.minimum((cum < at * total).sum(axis=-1), last)]
+    if kind == "median":
+        upper = sample.values[order][np.minimum((cum <= at * total).sum(axis=-1), last)]
+        out = 0.5 * (out + upper)
+    return np.where(total[..., 0] > 0, out, np.nan)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 15, 16, 17, 250])
+@pytest.mark.parametrize(("kind", "q"), [("median", 0.5), ("quantile", 0.999),
+                                         ("quantile", 0.5), ("quantile", 1.0),
+                                         ("quantile", 0.0)])
+def test_blocked_quantile_equals_the_direct_cumulative_sum(n: int, kind: str, q: float) -> None:
+    rng = np.random.default_rng(n)
+    n_units = max(1, n // 3)
+    values = np.round(rng.lognormal(size=n), 1)  # rounded: ties between values
+    sample = stats.Sample(values, rng.integers(0, n_units, size=n))
+    counts = rng.integers(0, 3, size=(300, n_units))  # zeros: units left out of a resample
+    counts[0] = 0  # a resample that leaves no value: NaN
+    got = stats.weighted(sample, counts, kind, q=q)
+    np.testing.assert_array_equal(got, _direct(sample, counts, kind, q))
+    empty = counts @ np.bincount(sample.units, minlength=n_units) == 0
+    assert empty[0] and (np.isnan(got) == empty).all()
+    one = stats.weighted(sample, np.ones(n_units), kind, q=q)
+    assert one.shape == () and one == _direct(sample, np.ones(n_units), kind, q)
