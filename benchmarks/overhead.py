@@ -107,15 +107,19 @@ def measure(name: str, preset: str, problems: Sequence[tuple[CoopQP, CoopQP]], w
             gap: Callable[[], None] = between) -> dict[str, np.ndarray]:
     """Per-call seconds of the raw calls, the wrapper's timed region and its whole solve(),
     each (problems, repeats), raw and wrapper paired by position. `repeats` None: as many as
-    fill `cell_s` (within `bounds`; a slow cell uses fewer problems, `plan`), from the time of
-    one calibration pass over the first problem."""
+    fill `cell_s` (within `bounds`; a slow cell uses fewer problems, `plan`), from the median
+    time of one calibration pass over each of the first three problems (a load spike in one
+    does not set the plan)."""
     solver = solvers.make(name, preset)
     raw = RAW[name](solver, problems[0][1])
     solver.solve(problems[0][1])  # the wrapper's set-up, outside the measurement
     if repeats is None:
-        t0 = time.perf_counter()
-        _cell(solver, raw, problems[:1], warm, 1, gap)
-        repeats, used = plan(time.perf_counter() - t0, len(problems), cell_s, bounds)
+        spent = []
+        for pair in problems[:3]:
+            t0 = time.perf_counter()
+            _cell(solver, raw, [pair], warm, 1, gap)
+            spent.append(time.perf_counter() - t0)
+        repeats, used = plan(float(np.median(spent)), len(problems), cell_s, bounds)
         problems = problems[:used]
     return _cell(solver, raw, problems, warm, repeats, gap)
 

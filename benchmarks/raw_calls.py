@@ -38,7 +38,18 @@ class Raw:
         update + solve (default: none)."""
 
 
-class RawOSQP(Raw):
+class Holding(Raw):
+    """A raw call that keeps its answer object in `last`: the one before is held until the
+    next `ready`, so that freeing it happens before the clock (the wrapper frees its answers
+    after it, in convert and beyond)."""
+
+    last: Any = None
+
+    def ready(self, warm: bool) -> None:
+        self.held = self.last
+
+
+class RawOSQP(Holding):
     def __init__(self, solver, qp: CoopQP) -> None:
         import osqp
 
@@ -256,7 +267,7 @@ class RawBatch(Raw):
         self.solve_all(qps=self.batch.batch, num_threads=self.threads)
 
 
-class RawQpsolvers(Raw):
+class RawQpsolvers(Holding):
     """qpsolvers.solve_problem on the wrapper's prepared Problem; warm: the last x."""
     def __init__(self, solver, qp: CoopQP) -> None:
         import qpsolvers
