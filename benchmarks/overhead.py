@@ -103,7 +103,7 @@ def idle() -> None:
 
 # --- measurement -----------------------------------------------------------------------------
 def measure(name: str, preset: str, problems: Sequence[tuple[CoopQP, CoopQP]], warm: bool,
-            repeats: int | None, cell_s: float = 1.5, bounds: tuple[int, int] = (3, 60),
+            repeats: int | None, cell_s: float = 1.5, bounds: tuple[int, int] = (5, 60),
             gap: Callable[[], None] = between) -> dict[str, np.ndarray]:
     """Per-call seconds of the raw calls, the wrapper's timed region and its whole solve(),
     each (problems, repeats), raw and wrapper paired by position. `repeats` None: as many as
@@ -240,7 +240,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
                              "--cell-seconds)")
     parser.add_argument("--cell-seconds", type=float, default=1.5,
                         help="wall seconds per cell when --repeats is not given (default 1.5)")
-    parser.add_argument("--min-repeats", type=int, default=3)
+    parser.add_argument("--min-repeats", type=int, default=5)
     parser.add_argument("--max-repeats", type=int, default=60)
     parser.add_argument("--between", choices=("controller", "none"), default="controller",
                         help="untimed work before each timed call, both sides alike "
