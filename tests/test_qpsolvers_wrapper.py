@@ -41,7 +41,7 @@ def test_a_raising_call_releases_the_recording(monkeypatch):
     """The call raises after a warning: an error Result, and the warning state restored (the
     near miss, a recording left entered, would keep "always" in the process's filters)."""
     def explode(*args, **kw):
-        warnings.warn("about to fail")
+        warnings.warn("about to fail", stacklevel=2)
         raise RuntimeError("backend exploded")
 
     solver = solvers.make("qpsolvers:daqp", "high")
@@ -60,7 +60,7 @@ def test_the_timed_call_runs_inside_a_recording_entered_before_it(monkeypatch):
 
     def spy(*args, **kw):
         seen.append(warnings.filters[0][0])
-        warnings.warn("max iterations reached")
+        warnings.warn("max iterations reached", stacklevel=2)
         return real(*args, **kw)
 
     solver = solvers.make("qpsolvers:daqp", "high")
