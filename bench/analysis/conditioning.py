@@ -38,7 +38,7 @@ def is_conditioning(df: pd.DataFrame) -> bool:
 def conditioning_rows(df: pd.DataFrame) -> pd.DataFrame:
     """The conditioning rows with their robot, family and kappa bin (its lower edge)."""
     rows = df[df["scenario"] == SCENARIO].copy()
-    tags = rows["problem"].map(lambda name: parse_problem(name).tags)
+    tags = rows["problem"].astype(str).map(lambda name: parse_problem(name).tags)
     rows["robot"] = tags.map(lambda t: t[1])
     rows["family"] = tags.map(lambda t: t[2])
     rows["kappa_bin"] = kappa_bins(rows["kappa_free"])

@@ -101,7 +101,7 @@ def plot_sweep(df: pd.DataFrame, vary: str, fixed: str, preset: str, path: Path)
     fig, axes = plt.subplots(1, len(modes), figsize=(6.4 * len(modes), 4.8), squeeze=False,
                              sharey=True)
     for ax, mode in zip(axes[0], modes, strict=True):
-        sub = rows[rows["mode"] == mode].assign(x=lambda d: d[vary].astype(float))
+        sub = rows[rows["mode"] == mode].assign(x=lambda d: d[vary].astype(str).astype(float))
         for solver, g in sub.groupby("solver"):
             med = g.groupby("x")["runtime"].median().sort_index() * 1e6
             failed = ~g.groupby("x")["success"].all().reindex(med.index)

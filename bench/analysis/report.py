@@ -53,6 +53,11 @@ DEFAULT_TIME_LIMIT_S = 10.0
 SHIFTS_S = (metrics.WORK_SHIFT_S, metrics.QPBENCHMARK_SHIFT_S)
 #: Seed of every bootstrap interval in a report (the same CSV gives the same report).
 BOOTSTRAP_SEED = 0
+#: The columns a report reads (results.NEEDED come with them); the rest of a row (repeats,
+#: p95, memory, errors against the reference, duals) is the run's record and is not read.
+REPORT_COLUMNS = ("problem", "solver", "preset", "mode", "scenario", "k", "m", "runtime",
+                  "call_time", "prepare_time", "solve_time", "latency", "time_eps",
+                  "iterations", "kappa_free", "status", "reason", "host", "cpu")
 
 
 # --- formatting -------------------------------------------------------------------------------
@@ -224,7 +229,8 @@ def failures_table(df: pd.DataFrame) -> pd.DataFrame:
     if bad.empty:
         return pd.DataFrame()
     bad["reason"] = bad["reason"].astype(object).where(bad["reason"].notna(), "").astype(str)
-    bad.loc[bad["reason"] == "", "reason"] = bad["status"].map(_STATUS_REASONS).fillna("")
+    bad.loc[bad["reason"] == "", "reason"] = (bad["status"].astype(str).map(_STATUS_REASONS)
+                                               .fillna(""))
     bad["problem kind"] = np.where(bad["feasible"], "feasible", "infeasible")
     return (bad.groupby(["solver", "preset", "problem kind", "status", "reason"]).size()
             .rename("count").reset_index().set_index("solver"))
@@ -328,7 +334,7 @@ def write_report(results_dir: str | Path = "results") -> Path:
         if (csv_path.parent / name).is_symlink():
             raise ValueError(f"{csv_path.parent / name} is a symlink; the report is written "
                              "only to a plain file (remove the link).")
-    df = load_results(csv_path)
+    df = load_results(csv_path, REPORT_COLUMNS)
     if df.empty:
         raise ValueError(f"{csv_path} has no result rows; run `dualnet-bench run` first.")
     meta = load_meta(csv_path)

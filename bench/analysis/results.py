@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import pandas as pd
+from pandas.api.types import union_categoricals
 
 from bench.measure.metrics import success_rule
 from bench.run.rows import (
@@ -51,21 +53,30 @@ def _bools(col: pd.Series) -> pd.Series:
 
 
 #: Rows read at a time: the file streams through in chunks, each checked and converted to
-#: its columns' types before the next is read (a 10^6-row CSV stays within 2 GB).
+#: its columns' types before the next is read, its text columns as categories (one small code
+#: per row: a 10^6-row CSV reads into a few hundred MB).
 CHUNK_ROWS = 100_000
+#: The columns every load reads: the key, and what success and the warnings are judged by.
+NEEDED = (*KEY, "runtime", "found", *RESIDUALS, "bound_violation", "status", "success",
+          "feasible")
 
 
-def load_results(csv_path: str | Path) -> pd.DataFrame:
-    """Read a results CSV, refusing one that lacks any of COLUMNS (named in the error).
+def load_results(csv_path: str | Path, columns: Sequence[str] | None = None) -> pd.DataFrame:
+    """Read a results CSV, refusing one that lacks any of COLUMNS (named in the error); text
+    columns come back as categoricals.
 
-    Each key (problem, solver, preset, mode) counts once (the last row); success is
-    recomputed from the row (`recompute_success`). What was wrong with the file -- duplicate
-    keys, NaN runtimes, a success column that disagrees -- is listed in df.attrs["warnings"].
+    `columns` (None: all) reads only those and NEEDED (the file must hold every column all
+    the same; the others are neither read nor checked). Each key (problem, solver, preset,
+    mode) counts once (the last row); success is recomputed from the row
+    (`recompute_success`). What was wrong with the file -- duplicate keys, NaN runtimes, a
+    success column that disagrees -- is listed in df.attrs["warnings"].
     """
     path = Path(csv_path)
     if not path.is_file():
         raise ValueError(f"no results file at {path}; run `dualnet-bench run` first.")
-    df = _read_chunked(path)
+    wanted = COLUMNS if columns is None else tuple(c for c in COLUMNS
+                                                   if c in set(columns) | set(NEEDED))
+    df = _read_chunked(path, wanted)
     warnings = []
     dup = df.duplicated(list(KEY), keep="last")
     if dup.any():
@@ -87,15 +98,19 @@ def load_results(csv_path: str | Path) -> pd.DataFrame:
     return df
 
 
-def _read_chunked(path: Path) -> pd.DataFrame:
-    """The whole CSV, read CHUNK_ROWS rows at a time, each chunk checked (`_check_cells`) and
-    typed (`_typed`) as it comes; a truncated or damaged gzip copy is one ValueError."""
+def _read_chunked(path: Path, wanted: Sequence[str]) -> pd.DataFrame:
+    """The `wanted` columns of the CSV, read CHUNK_ROWS rows at a time, each chunk checked
+    (`_check_cells`) and typed (`_typed`) as it comes; a truncated or damaged gzip copy is one
+    ValueError."""
     import zlib
 
     chunks = []
     try:  # each chunk's index goes on from the last one's: a row's index is its place
-        with pd.read_csv(path, dtype=SCHEMA.read_dtypes, chunksize=CHUNK_ROWS) as reader:
-            chunks.extend(_typed(path, chunk) for chunk in reader)
+        _check_header(path, pd.read_csv(path, nrows=0).columns)
+        dtypes = {c: t for c, t in SCHEMA.read_dtypes.items() if c in wanted}
+        with pd.read_csv(path, dtype=dtypes, chunksize=CHUNK_ROWS,
+                         usecols=lambda c: c in wanted) as reader:
+            chunks.extend(_typed(path, chunk, wanted) for chunk in reader)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path} is not a readable CSV ({exc}).") from None
     except (EOFError, zlib.error, OSError) as exc:  # gzip: cut short, or not gzip at all
@@ -105,31 +120,55 @@ def _read_chunked(path: Path) -> pd.DataFrame:
                          "or restore the file.") from None
     if not chunks:
         raise ValueError(f"{path} is not a readable CSV (no rows).")
-    return pd.concat(chunks, ignore_index=True) if len(chunks) > 1 else chunks[0]
+    return _concat(chunks)
 
 
-def _typed(path: Path, df: pd.DataFrame) -> pd.DataFrame:
-    """One chunk with every column present, checked, and as its type: numbers, booleans,
-    text (host and cpu "?" where empty)."""
-    for col in LATER:
-        if col not in df.columns:
-            df[col] = math.nan
-    missing = [c for c in COLUMNS if c not in df.columns]
+def _check_header(path: Path, header: pd.Index) -> None:
+    missing = [c for c in COLUMNS if c not in header and c not in LATER]
     if missing:
         raise ValueError(f"{path} is not a dualnet-bench results file: it lacks the column(s) "
                          f"{', '.join(missing)}.")
+
+
+def _concat(chunks: list[pd.DataFrame]) -> pd.DataFrame:
+    """The chunks one after the other; categorical columns joined over the union of their
+    categories (sorted, so grouping orders them as it orders text)."""
+    if len(chunks) == 1:
+        return chunks[0]
+    out = {}
+    for col in chunks[0].columns:
+        parts = [c[col] for c in chunks]
+        if isinstance(parts[0].dtype, pd.CategoricalDtype):
+            out[col] = pd.Series(union_categoricals(parts, sort_categories=True))
+        else:
+            out[col] = pd.concat(parts, ignore_index=True)
+    return pd.DataFrame(out)
+
+
+def _typed(path: Path, df: pd.DataFrame, wanted: Sequence[str] = COLUMNS) -> pd.DataFrame:
+    """One chunk with every `wanted` column present, checked, and as its type: numbers,
+    booleans, text as categories (host and cpu "?" where empty)."""
+    for col in LATER:
+        if col not in df.columns and col in wanted:
+            df[col] = math.nan
     _check_cells(path, df)
     for col in BOOLEANS:
-        df[col] = _bools(df[col])
+        if col in df.columns:
+            df[col] = _bools(df[col])
     for col in FLOATS:
-        df[col] = pd.to_numeric(df[col], errors="coerce")
+        if col in df.columns:
+            df[col] = pd.to_numeric(df[col], errors="coerce")
     for col in ("host", "cpu"):
-        df[col] = df[col].fillna("?")
+        if col in df.columns:
+            df[col] = df[col].fillna("?")
     for col in SCHEMA.text:
+        if col not in df.columns:
+            continue
         marked = df[col].str.contains(MARKUP, regex=True, na=False)
         if marked.any():
             df.loc[marked, col] = df.loc[marked, col].map(_inert)
-    return df
+        df[col] = df[col].astype("category")
+    return df[[c for c in wanted if c in df.columns]]
 
 
 #: Characters that make text markup in Markdown and HTML: a cell or meta string holding any is
@@ -156,11 +195,11 @@ def _inert_all(value: object) -> object:
 def _check_cells(path: Path, df: pd.DataFrame) -> None:
     """Refuse empty key cells and text in numeric columns, naming the file, column, value
     (`df`'s index counts the file's rows from 0)."""
-    for col in (*KEY, "scenario", "status"):
+    for col in (c for c in (*KEY, "scenario", "status") if c in df.columns):
         empty = df[col].isna() | (df[col].astype(str).str.strip() == "")
         if empty.any():
             raise ValueError(f"{path} line {int(empty.idxmax()) + 2}: column {col} is empty.")
-    for col in FLOATS + INTEGERS:
+    for col in (c for c in FLOATS + INTEGERS if c in df.columns):
         as_number = pd.to_numeric(df[col], errors="coerce")
         bad = as_number.isna() & df[col].notna()
         if bad.any():

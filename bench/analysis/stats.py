@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,19 +49,34 @@ def trajectory(problems: pd.Series) -> pd.Series:
 
 @dataclass(frozen=True)
 class Design:
-    """The resampling units of a group of problems: `unit` maps a problem to its unit's code
-    (0..n_units-1); `text` says what a unit is ('17 sets', 'blocks of 5 samples in 1 set')."""
+    """The resampling units of a group of problems: `names` are its distinct problems (in
+    order of first appearance), `codes` the unit of each (0..n_units-1); `text` says what a
+    unit is ('17 sets', 'blocks of 5 samples in 1 set')."""
 
-    unit: Mapping[str, int]
+    names: pd.Index
+    codes: np.ndarray
     n_units: int
     text: str
+
+    def units_of(self, problems: pd.Series) -> np.ndarray:
+        """The unit code of each of `problems` (looked up per category where they are
+        categorical: one lookup per distinct name, not per row)."""
+        if isinstance(problems.dtype, pd.CategoricalDtype):
+            codes = problems.cat.codes.to_numpy()
+            at = self.names.get_indexer(problems.cat.categories.astype(str))
+            pos = np.where(codes >= 0, at[codes], -1)
+        else:
+            pos = self.names.get_indexer(problems.astype(str))
+        if (pos < 0).any():
+            raise ValueError("a problem outside the design's problems has no unit.")
+        return self.codes[pos]
 
 
 def design(problems: pd.Series, min_clusters: int = MIN_CLUSTERS, block: int = BLOCK
            ) -> Design:
     """Units over the distinct `problems`: their sets where there are at least
     `min_clusters`, else blocks of `block` consecutive samples (by sample index) of each set."""
-    names = pd.Series(pd.unique(problems.astype(str)))
+    names = pd.Series(pd.unique(problems)).astype(str)
     sets = trajectory(names)
     n_sets = sets.nunique()
     if n_sets >= min_clusters:
@@ -73,7 +88,7 @@ def design(problems: pd.Series, min_clusters: int = MIN_CLUSTERS, block: int = B
         text = (f"blocks of {block} consecutive samples in {n_sets} set"
                 f"{'s' if n_sets != 1 else ''}")
     codes, uniques = pd.factorize(labels)
-    return Design(dict(zip(names, codes.tolist(), strict=True)), len(uniques), text)
+    return Design(pd.Index(names), codes, len(uniques), text)
 
 
 @dataclass(frozen=True)
@@ -86,7 +101,7 @@ class Sample:
     @classmethod
     def of(cls, values: pd.Series, problems: pd.Series, d: Design) -> Sample:
         v = pd.to_numeric(values, errors="coerce").to_numpy(dtype=float)
-        u = problems.astype(str).map(d.unit).to_numpy(dtype=int)
+        u = d.units_of(problems)
         keep = np.isfinite(v)
         return cls(v[keep], u[keep])
 
