@@ -15,6 +15,8 @@ calls are compiled again with the kernels they inline.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -170,3 +172,30 @@ def dense_own(J, lo, hi, V, W, A, bu, bl):
     if fault != 0:
         return -fault
     return dense_blocks(J, lo, hi, V, W, A, bu, bl)
+
+
+@njit(cache=True)
+def _finite(a, size):
+    if a.size != size:
+        return False
+    for j in range(size):
+        if not math.isfinite(a[j]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def write_start(B, y, y_prev, predict, y0, prev0, size):
+    """The network's start state from a warm answer, as `WarmStart` checks its parts: lambda =
+    y where y has `size` finite entries, else 0 (cold); with `predict`, lambda_{k-1} = y_prev
+    and the prediction on where y_prev has them too (else off). True: y was taken."""
+    if not _finite(y, size):
+        B[y0:y0 + size] = 0.0
+        B[PREDICT] = 0.0
+        return False
+    B[y0:y0 + size] = y
+    use = predict and _finite(y_prev, size)
+    if use:
+        B[prev0:prev0 + size] = y_prev
+    B[PREDICT] = 1.0 if use else 0.0
+    return True

@@ -39,6 +39,7 @@ __all__ = ["ABS", "COLD", "PRESETS", "REL", "STATUSES", "Outcome", "Result", "So
 
 #: Statuses a Result may carry.
 STATUSES = ("optimal", "infeasible", "max_iter", "time_limit", "error")
+_F64 = np.dtype(np.float64)
 
 
 @dataclass(slots=True)
@@ -101,7 +102,7 @@ def _fit(value: Any, size: int) -> np.ndarray | None:
     """
     if value is None:
         return None
-    if type(value) is not np.ndarray or value.dtype != np.float64:
+    if type(value) is not np.ndarray or value.dtype is not _F64:  # identity: the fast test
         try:
             value = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
@@ -115,7 +116,7 @@ def _fit(value: Any, size: int) -> np.ndarray | None:
 
 def _sized(value: Any, size: int) -> np.ndarray | None:
     """`value` as a float vector of `size` entries (finite or not), else None."""
-    if type(value) is np.ndarray and value.dtype == np.float64:
+    if type(value) is np.ndarray and (value.dtype is _F64 or value.dtype == _F64):
         return value if value.shape == (size,) else None
     return _fit(value, size)
 
@@ -167,6 +168,11 @@ class WarmStart:
     x_prev = property(lambda self: self._part(3), doc="x of the answer before")
     y_prev = property(lambda self: self._part(4), doc="y of the answer before")
     z_prev = property(lambda self: self._part(5), doc="z_box of the answer before")
+
+    def given(self) -> tuple:
+        """The parts as given, unchecked: (x, y, z_box, x_prev, y_prev, z_prev), for a backend
+        that checks the ones it uses itself, as the properties do (finite, the QP's size)."""
+        return self._raw
 
     @property
     def cold(self) -> bool:
@@ -294,21 +300,24 @@ class Solver(ABC):
         and of the right size (a bad x makes the Result an "error").
         """
         status = out.status if out.status in STATUSES else "error"
-        status = clock_status(status, runtime, self.time_limit_s)
+        limit = self._time_limit_s
+        if status == "max_iter":
+            status = clock_status(status, runtime, limit)
         extras = dict(out.extras or {})
         x = y = z = None
         if status in ("optimal", "max_iter", "time_limit") and out.x is not None:
-            x = _fit(out.x, qp.size)
+            size = qp.size
+            x = _fit(out.x, size)
             if x is None:
                 extras.setdefault("reason", "the backend returned an x of the wrong size or "
                                   "with NaN/inf entries")
                 status = "error"
             else:  # duals of the right size pass as given: metrics and warm starts check them
-                y, z = _sized(out.y, qp.k * qp.n), _sized(out.z_box, qp.size)
+                y, z = _sized(out.y, qp.k * qp.n), _sized(out.z_box, size)
         if status != out.status and out.status not in STATUSES:
             extras.setdefault("reason", f"unknown backend status {out.status!r}")
         if status == "time_limit":
-            extras.setdefault("reason", f"stopped at the {self.time_limit_s:g} s time limit")
+            extras.setdefault("reason", f"stopped at the {limit:g} s time limit")
         try:
             iterations = int(out.iterations)
         except (TypeError, ValueError):
@@ -317,9 +326,11 @@ class Solver(ABC):
             solve_time = float(out.solve_time)
         except (TypeError, ValueError):
             solve_time = math.nan
+        warm = start.result  # what the next solve's WarmStart knows as the answer before
         return Result(x=x, found=status == "optimal" and x is not None, status=status, y=y,
                       z_box=z, iterations=iterations, runtime=runtime, solve_time=solve_time,
-                      prepare_time=prepare_time, extras=extras, previous=_answer(start.result))
+                      prepare_time=prepare_time, extras=extras,
+                      previous=None if warm is None else (warm.x, warm.y, warm.z_box))
 
     @classmethod
     def tolerance_options(cls, tol: Tolerance) -> dict[str, Any]:
@@ -342,11 +353,6 @@ class Solver(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(preset={self.tolerance.name!r})"
-
-
-def _answer(result: Result | None) -> tuple | None:
-    """(x, y, z_box) of a warm Result, as `Result.previous` keeps it (checked when used)."""
-    return None if result is None else (result.x, result.y, result.z_box)
 
 
 def clock_status(status: str, seconds: float, limit: float | None) -> str:

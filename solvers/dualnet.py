@@ -288,16 +288,10 @@ class DualNet(Solver):
         return net, _entry(type(self).kernel, qp), key, qp, start
 
     def _write_start(self, net: NetworkTeam, start: WarmStart) -> None:
-        B = net.B
-        if start.y is None:
-            net.lam[:] = 0.0
-            B[team.PREDICT] = 0.0
-        else:
-            net.lam[:] = start.y
-            predict = start.y_prev is not None and self.warm_mode == "extrapolate"
-            if predict:
-                net.previous[:] = start.y_prev
-            B[team.PREDICT] = predict
+        """lambda_k (cold: 0) and, to extrapolate, lambda_{k-1} into the workspace, checked as
+        `WarmStart` checks them (finite, k n entries), in one compiled call."""
+        y, y_prev = start.given()[1::3]
+        net.start_from(y, y_prev, self.warm_mode == "extrapolate")
 
     def run(self, job: tuple) -> NetworkTeam:
         """Timed: the workspace's set-up on a new shape (as a peer's construction is timed),
@@ -311,17 +305,19 @@ class DualNet(Solver):
         return net
 
     def convert(self, net: NetworkTeam) -> Outcome:
-        """Untimed, right after `run` (no call in between): one copy of the answer block, x,
-        y and z_box as views of it, the modules' extras."""
-        res = net.result()
-        out, (y, x, z, its, codes, times, teps) = res.block, net.at[:7]
+        """Untimed, right after `run` (no call in between): one copy of the answer block; x,
+        y, z_box and the modules' extras as views of it. time_eps and latency: the slowest
+        module's (network time, measured wall time)."""
+        out = net.B[:net.end].copy()
+        y, x, z, its, codes, times, teps = net.at[:7]
         head = out[:team.HEAD].tolist()
-        status = int(head[team.STATUS])
-        k = net.k
-        codes = None if status == kernels.OPTIMAL else out[codes:codes + k].astype(np.int64)
-        extras = self._module_extras(out[its:its + k].astype(np.int64), codes,
-                                     out[times:times + k], out[teps:teps + k],
-                                     head[team.TIME_EPS], head[team.LATENCY])
+        status, k, time_eps = int(head[team.STATUS]), net.k, head[team.TIME_EPS]
+        names = ["optimal"] * k if status == kernels.OPTIMAL else \
+            [STATUS_NAMES[c] for c in out[codes:codes + k].astype(np.int64).tolist()]
+        extras = {"time_eps": time_eps, "time_s": time_eps * self.eps,
+                  "module_times": out[times:times + k], "latency": head[team.LATENCY],
+                  "module_iterations": out[its:its + k].astype(np.int64),
+                  "module_time_eps": out[teps:teps + k], "module_status": names}
         return Outcome(STATUS_NAMES[status], out[x:z], out[y:x], out[z:its],
                        int(head[team.ITERATIONS]), head[team.SOLVE_TIME], extras)
 
@@ -335,10 +331,11 @@ class DualNet(Solver):
                                   "bounds (Farkas certificate)")
         return res
 
+
     def _module_extras(self, its: np.ndarray, codes: np.ndarray | None, times: np.ndarray,
                        teps: np.ndarray, time_eps: float, latency: float) -> dict[str, Any]:
-        """time_eps and latency: the slowest module's (network time, measured wall time);
-        codes None: every module converged."""
+        """The modules' extras (as `convert` makes them) from their parts; codes None: every
+        module converged."""
         status = ["optimal"] * its.size if codes is None else \
             [STATUS_NAMES[c] for c in codes.tolist()]
         return {"time_eps": time_eps, "time_s": time_eps * self.eps, "module_times": times,

@@ -62,10 +62,22 @@ def compiled(kernel: CPUDispatcher, args: tuple) -> Any:
 
 _F64 = np.dtype(np.float64)
 _READ = {d: types.Array(types.float64, d, "A", readonly=True) for d in (1, 2)}
+_NONE = np.empty(0)
 
 
 def _seq(value: Any) -> Any:
     return tuple(value) if type(value) is list else value
+
+
+def _vector(value: Any) -> np.ndarray:
+    """A part as a float64 vector for a compiled check (absent or not a vector: empty)."""
+    if type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 1:
+        return value
+    try:
+        value = np.asarray(value if value is not None else (), dtype=float)
+    except (TypeError, ValueError):
+        return _NONE
+    return value if value.ndim == 1 else _NONE
 
 
 def _plain(parts: Any, ndim: int, k: int) -> bool:
@@ -221,6 +233,22 @@ class NetworkTeam(TeamBuffers):
     def reset(self) -> None:
         """Forget the history: the next solve starts cold (lambda = 0)."""
         self.periods = 0
+
+    def start_from(self, y: Any, y_prev: Any, predict: bool) -> None:
+        """The start state of the kernel alone (`solvers.dualnet`): lambda = y, and with
+        `predict` lambda_{k-1} = y_prev, each only where finite with k n entries (else cold,
+        or no prediction); checked and written in one compiled call."""
+        sig = (numba.typeof(self.B), _READ[1], _READ[1], types.boolean, types.int64,
+               types.int64, types.int64)  # any layout of y, y_prev
+        if sig not in calls.write_start.overloads:
+            calls.write_start.compile(sig)
+        self._start = calls.write_start.overloads[sig].entry_point  # once: then the entry
+        self.start_from = self._start_from
+        self._start_from(y, y_prev, predict)
+
+    def _start_from(self, y: Any, y_prev: Any, predict: bool) -> None:
+        self._start(self.B, _vector(y), _vector(y_prev), predict, self.at[0], self.at[8],
+                    self.k * self.n)
 
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:

@@ -544,3 +544,38 @@ def test_bad_parallel_options_are_clear_errors(opts):
 def test_network_solvers_say_if_they_run_in_real_time():
     assert DualNet.realtime and DualNetParallel.realtime and DualNetRK4.realtime
     assert not DualNetNumpy.realtime and not DualNetODE.realtime
+
+
+def test_the_compiled_start_checks_the_warm_parts_as_warm_start_does():
+    """lambda_k and lambda_{k-1} reach the kernel through one compiled check: a list or a
+    strided y is the same start as the array, a y_prev with NaN or of the wrong size turns
+    the prediction off (the "previous" start), exactly."""
+    seq = drifting_sequence()
+    first, second = run_sequence(DualNet("high"), seq[:2])
+    plain = DualNet("high").solve(seq[2], second)
+    previous = DualNet("high", warm_mode="previous").solve(seq[2], second)
+    assert plain.iterations != previous.iterations  # the prediction matters here
+    y = second.y
+    strided = np.repeat(y, 2)[::2]
+    for y_given, y_prev in ((y.tolist(), first.y), (strided, first.y.tolist())):
+        warm = Result(x=second.x, found=True, status="optimal", y=y_given,
+                      previous=(first.x, y_prev, None))
+        res = DualNet("high").solve(seq[2], warm)
+        assert np.array_equal(res.x, plain.x) and res.iterations == plain.iterations
+    for bad in (np.full_like(y, np.nan), np.ones(y.size + 1)):
+        warm = Result(x=second.x, found=True, status="optimal", y=y, previous=(None, bad, None))
+        res = DualNet("high").solve(seq[2], warm)
+        assert np.array_equal(res.x, previous.x) and res.iterations == previous.iterations
+
+
+def test_fresh_solvers_share_the_compiled_team_call():
+    """The kernel is read through the class: a fresh solver finds the entry looked up once,
+    instead of a new key (a bound method) per instance."""
+    from solvers import dualnet
+
+    qp = random_qp(0)
+    DualNet("mid").solve(qp)
+    before = dict(dualnet._ENTRIES)
+    for _ in range(3):
+        DualNet("mid").solve(qp)
+    assert dualnet._ENTRIES == before and DualNet.kernel in before
