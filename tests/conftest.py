@@ -35,6 +35,14 @@ def random_qp(rng: np.random.Generator, ms=(6,), eta: float = 1.0, n: int = 3) -
                   [b[0] for b in bounds], [b[1] for b in bounds])
 
 
+def two_arm_qp(scale: float = 0.5, seed: int = 0, ms: tuple[int, ...] = (6, 7)) -> CoopQP:
+    """Random J_i (3 x m_i) of two arms, v_d = scale (1, -0.5, 0.2), bounds +-1."""
+    rng = np.random.default_rng(seed)
+    J = [rng.standard_normal((3, m)) for m in ms]
+    return CoopQP(J, scale * np.array([1.0, -0.5, 0.2]), [-np.ones(m) for m in ms],
+                  [np.ones(m) for m in ms])
+
+
 def unbounded(qp: CoopQP) -> tuple[np.ndarray, np.ndarray]:
     """Min-norm x = J^T (J J^T)^-1 v per arm and lam = -(J J^T)^-1 v (eq. 6a, no bound active)."""
     lams = [-np.linalg.solve(J @ J.T, v) for J, v in zip(qp.jacobians, qp.targets, strict=True)]
@@ -211,6 +219,23 @@ def small_set() -> ProblemSet:
     from bench.problems import generator
 
     return generator.problem_set("random", k=1, m=4, count=3, period_s=0.01)
+
+
+#: The CLI flags of a grid that runs in seconds on `small_grid`: one arm, the exact double.
+TINY_GRID = ["--scenario", "random", "--k", "1", "--m", "4", "--solvers", "t-exact",
+             "--presets", "mid", "--modes", "cold", "--count", "3", "--repeats", "1",
+             "--target-time-s", "0"]
+
+
+def cli_call(argv: list[str], capsys) -> tuple[int, str]:
+    """Exit code and stderr of one CLI call (argparse's own exits included)."""
+    from bench.cli import main as cli
+
+    try:
+        code = cli.main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    return code, capsys.readouterr().err
 
 
 @pytest.fixture

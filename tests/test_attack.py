@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import Exact, exact_answer
+from conftest import TINY_GRID, Exact, cli_call, exact_answer
 
 import solvers
 from bench.cli import main as cli
@@ -30,20 +30,9 @@ from solvers.base import Result
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL_BUILD = sets.build_set  # the cache tests build for real
-GRID = ["--scenario", "random", "--k", "1", "--m", "4", "--solvers", "t-exact", "--presets",
-        "mid", "--modes", "cold", "--count", "3", "--repeats", "1", "--target-time-s", "0"]
 
 
 pytestmark = pytest.mark.usefixtures("small_grid")
-
-
-def main(argv: list[str], capsys) -> tuple[int, str]:
-    """Exit code and stderr of one CLI call (argparse's own errors included)."""
-    try:
-        code = cli.main(argv)
-    except SystemExit as exc:
-        code = exc.code
-    return code, capsys.readouterr().err
 
 
 def one_line_error(code: int, err: str, bar: bool = False) -> str:
@@ -56,7 +45,7 @@ def one_line_error(code: int, err: str, bar: bool = False) -> str:
 
 
 def finished(out: Path, capsys) -> bytes:
-    assert main(["run", *GRID, "--out", str(out)], capsys)[0] == 0
+    assert cli_call(["run", *TINY_GRID, "--out", str(out)], capsys)[0] == 0
     return (out / store.CSV_NAME).read_bytes()
 
 
@@ -72,7 +61,7 @@ def read_rows(out: Path) -> list[dict]:
 ], ids=lambda a: " ".join(a) or "same command")
 def test_a_run_into_a_finished_folder_keeps_its_rows(tmp_path, capsys, extra):
     before = finished(tmp_path, capsys)
-    code, err = main(["run", *GRID, *extra, "--out", str(tmp_path)], capsys)
+    code, err = cli_call(["run", *TINY_GRID, *extra, "--out", str(tmp_path)], capsys)
     one_line_error(code, err)
     assert (tmp_path / store.CSV_NAME).read_bytes() == before
     assert not (tmp_path / "results.csv.lock").exists()
@@ -81,7 +70,7 @@ def test_a_run_into_a_finished_folder_keeps_its_rows(tmp_path, capsys, extra):
 @pytest.mark.parametrize("flag", ["--solvers", "--scenario", "--k", "--m", "--presets",
                                   "--modes"])
 def test_empty_lists_are_one_line_errors(tmp_path, capsys, flag):
-    line = one_line_error(*main(["run", *GRID, flag, "", "--out", str(tmp_path)], capsys))
+    line = one_line_error(*cli_call(["run", *TINY_GRID, flag, "", "--out", str(tmp_path)], capsys))
     assert "empty" in line and not (tmp_path / store.CSV_NAME).exists()
 
 
@@ -92,7 +81,7 @@ def test_force_replaces_and_keeps_the_old_rows_aside(tmp_path, capsys, monkeypat
         raise ValueError("each m must be an integer from 4 to 64, got 2.")
 
     monkeypatch.setattr(sets, "build_set", broken)
-    one_line_error(*main(["run", *GRID, "--force", "--out", str(tmp_path)], capsys), bar=True)
+    one_line_error(*cli_call(["run", *TINY_GRID, "--force", "--out", str(tmp_path)], capsys), bar=True)
     assert (tmp_path / "results.csv.bak").read_bytes() == before  # the old rows survive
 
 
@@ -100,7 +89,7 @@ def test_toml_period_overflow_is_refused_before_the_csv_is_touched(tmp_path, cap
     before = finished(tmp_path, capsys)
     toml = tmp_path / "grid.toml"
     toml.write_text("period_s = 1e308\n")
-    code, err = main(["run", *GRID, "--config", str(toml), "--out", str(tmp_path), "--force"],
+    code, err = cli_call(["run", *TINY_GRID, "--config", str(toml), "--out", str(tmp_path), "--force"],
                      capsys)
     assert "period_s" in one_line_error(code, err)
     assert (tmp_path / store.CSV_NAME).read_bytes() == before
@@ -121,8 +110,8 @@ class InterruptsOn(Exact):
 def interrupted(out: Path, capsys, small_set, extra=()) -> list[str]:
     solvers.register("t-stop", InterruptsOn)
     InterruptsOn.armed, InterruptsOn.target = True, small_set[2].qp
-    argv = ["run", *GRID, "--solvers", "t-stop", *extra, "--out", str(out)]
-    assert main(argv, capsys)[0] == 130
+    argv = ["run", *TINY_GRID, "--solvers", "t-stop", *extra, "--out", str(out)]
+    assert cli_call(argv, capsys)[0] == 130
     InterruptsOn.armed = False
     return argv
 
@@ -133,9 +122,9 @@ def test_meta_is_written_when_the_run_starts_and_resume_checks_it(tmp_path, caps
     assert meta["status"] == "running" and len(meta["run_id"]) == 32
     assert meta["config"]["count"] == 3
     for other in (["--seed", "5"], ["--period-s", "0.07"], ["--time-limit-s", "9"]):
-        line = one_line_error(*main(argv + other + ["--resume"], capsys))
+        line = one_line_error(*cli_call(argv + other + ["--resume"], capsys))
         assert "cannot resume" in line and other[0][2:].replace("-", "_") in line
-    assert main(argv + ["--resume"], capsys)[0] == 0
+    assert cli_call(argv + ["--resume"], capsys)[0] == 0
     done = json.loads((tmp_path / store.META_NAME).read_text())
     assert done["run_id"] == meta["run_id"] and done["status"] == "finished"
     assert done["resumes"] == 1 and len(read_rows(tmp_path)) == 3
@@ -147,7 +136,7 @@ def test_a_forced_run_of_another_count_resumes_against_its_own_meta(tmp_path, ca
     finished(tmp_path, capsys)  # a finished count-3 run
     argv = interrupted(tmp_path, capsys, small_set, ["--count", "2", "--force"])
     argv.remove("--force")
-    assert main(argv + ["--resume"], capsys)[0] == 0
+    assert cli_call(argv + ["--resume"], capsys)[0] == 0
     solvers.unregister("t-stop")
 
 
@@ -161,7 +150,7 @@ def test_resume_refuses_a_csv_without_its_meta(tmp_path, capsys, meta, words):
     before = finished(tmp_path, capsys)
     path = tmp_path / store.META_NAME
     path.unlink() if meta is None else path.write_text(meta)
-    line = one_line_error(*main(["run", *GRID, "--resume", "--out", str(tmp_path)], capsys))
+    line = one_line_error(*cli_call(["run", *TINY_GRID, "--resume", "--out", str(tmp_path)], capsys))
     assert words in line
     assert (tmp_path / store.CSV_NAME).read_bytes() == before
     assert not (tmp_path / "results.csv.lock").exists()
@@ -191,14 +180,14 @@ def test_resume_parses_the_csv_strictly(tmp_path, capsys, damage, words):
     path = tmp_path / store.CSV_NAME
     path.write_text(damage(path.read_text()))
     before = path.read_bytes()
-    line = one_line_error(*main(["run", *GRID, "--resume", "--out", str(tmp_path)], capsys))
+    line = one_line_error(*cli_call(["run", *TINY_GRID, "--resume", "--out", str(tmp_path)], capsys))
     assert words in line and str(path) in line
     assert path.read_bytes() == before
 
 
 def test_the_strict_parser_accepts_what_the_runner_writes(tmp_path, capsys):
     finished(tmp_path, capsys)  # near miss of the family above: an untouched file resumes
-    assert main(["run", *GRID, "--resume", "--out", str(tmp_path)], capsys)[0] == 0
+    assert cli_call(["run", *TINY_GRID, "--resume", "--out", str(tmp_path)], capsys)[0] == 0
     assert len(read_rows(tmp_path)) == 3
 
 
@@ -290,7 +279,7 @@ def _toml(tmp_path: Path, text: str) -> str:
 ])
 def test_out_of_range_numbers_and_wrong_kinds_are_one_line(tmp_path, capsys, extra, words):
     args = [_toml(tmp_path, a[len("{toml}"):]) if a.startswith("{toml}") else a for a in extra]
-    line = one_line_error(*main(["run", *GRID, *args, "--out", str(tmp_path / "o")], capsys))
+    line = one_line_error(*cli_call(["run", *TINY_GRID, *args, "--out", str(tmp_path / "o")], capsys))
     assert words in line
     assert not (tmp_path / "o" / store.CSV_NAME).exists()
 
@@ -335,7 +324,7 @@ def _out_targets(tmp_path: Path) -> dict[str, str]:
 @pytest.mark.parametrize("command", ["run", "export", "reproduce"])
 def test_an_unusable_out_folder_is_one_line(tmp_path, capsys, monkeypatch, target, command):
     out = _out_targets(tmp_path)[target]
-    argv = {"run": ["run", *GRID, "--out", out],
+    argv = {"run": ["run", *TINY_GRID, "--out", out],
             "export": ["export", "--set", "agreement", "--out", out],
             "reproduce": ["reproduce", "--quick", "--jobs", "1", "--out", out]}[command]
     called = []
@@ -343,7 +332,7 @@ def test_an_unusable_out_folder_is_one_line(tmp_path, capsys, monkeypatch, targe
         from bench.paper import reproduce
 
         monkeypatch.setattr(reproduce, "reproduce", lambda *a, **kw: called.append(a))
-    one_line_error(*main(argv, capsys))
+    one_line_error(*cli_call(argv, capsys))
     assert not called  # refused before any closed-loop run
     assert not os.path.lexists(out + ".lock")
 
@@ -357,7 +346,7 @@ def test_problems_save_says_where_or_refuses(tmp_path, capsys, monkeypatch, smal
                                              words):
     (tmp_path / "afile").write_text("x")
     monkeypatch.setattr(cli, "_problem_sets", lambda args: [small_set])
-    line = one_line_error(*main(["problems", "--scenario", "random", "--save",
+    line = one_line_error(*cli_call(["problems", "--scenario", "random", "--save",
                                  path.format(tmp=tmp_path)], capsys))
     assert words in line
     assert not Path("/dev/full.npz").exists()
@@ -369,7 +358,7 @@ def test_problems_save_says_where_or_refuses(tmp_path, capsys, monkeypatch, smal
     (["reproduce", "--periods-ms", "1e-6"], "period from 0.1 to 1000 ms"),
 ])
 def test_reproduce_mistakes_are_one_line(tmp_path, capsys, argv, words):
-    code, err = main([*argv, "--out", str(tmp_path)], capsys)
+    code, err = cli_call([*argv, "--out", str(tmp_path)], capsys)
     assert code == 2 and words in err and "Traceback" not in err
 
 
@@ -388,13 +377,13 @@ def test_a_full_disk_leaves_whole_rows_a_free_lock_and_a_resumable_file(tmp_path
         return real(fd, data)
 
     monkeypatch.setattr(store.os, "write", filling)
-    line = one_line_error(*main(["run", *GRID, "--out", str(tmp_path)], capsys), bar=True)
+    line = one_line_error(*cli_call(["run", *TINY_GRID, "--out", str(tmp_path)], capsys), bar=True)
     assert "No space left on device" in line and "--resume" in line
     text = (tmp_path / store.CSV_NAME).read_text()
     assert text.endswith("\n") and len(text.splitlines()) == 2  # header and one whole row
     assert not (tmp_path / "results.csv.lock").exists()
     monkeypatch.setattr(store.os, "write", real)
-    assert main(["run", *GRID, "--resume", "--out", str(tmp_path)], capsys)[0] == 0
+    assert cli_call(["run", *TINY_GRID, "--resume", "--out", str(tmp_path)], capsys)[0] == 0
     assert len(read_rows(tmp_path)) == 3
 
 
@@ -405,12 +394,12 @@ def test_a_symlinked_results_file_is_refused_and_its_target_untouched(tmp_path, 
     out.mkdir()
     (out / store.CSV_NAME).symlink_to(target)
     for extra in ([], ["--force"], ["--resume"]):
-        line = one_line_error(*main(["run", *GRID, *extra, "--out", str(out)], capsys))
+        line = one_line_error(*cli_call(["run", *TINY_GRID, *extra, "--out", str(out)], capsys))
         assert "symlink" in line
     assert target.read_text() == "keep me\n"
     (out / store.CSV_NAME).unlink()
     (out / "results.csv.lock").symlink_to(target)
-    assert "symlink" in one_line_error(*main(["run", *GRID, "--out", str(out)], capsys))
+    assert "symlink" in one_line_error(*cli_call(["run", *TINY_GRID, "--out", str(out)], capsys))
     assert target.read_text() == "keep me\n"
 
 
@@ -543,7 +532,7 @@ def _start_run(tmp_path: Path, extra: list[str]) -> tuple[subprocess.Popen, Path
     script = tmp_path / "run.py"
     script.write_text(RUNNER.format(tests=str(ROOT / "tests")))
     out = tmp_path / "out"
-    argv = ["run", *GRID, "--solvers", "t-hang", "--time-limit-s", "600", "--out", str(out),
+    argv = ["run", *TINY_GRID, "--solvers", "t-hang", "--time-limit-s", "600", "--out", str(out),
             *extra]
     proc = subprocess.Popen([sys.executable, str(script), *argv], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True,

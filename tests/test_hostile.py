@@ -11,25 +11,13 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import TINY_GRID, cli_call
 
 from bench.analysis import results
-from bench.cli import main as cli
 from bench.cli import run as cli_run
 from bench.run import store
 
-GRID = ["--scenario", "random", "--k", "1", "--m", "4", "--solvers", "t-exact", "--presets",
-        "mid", "--modes", "cold", "--count", "3", "--repeats", "1", "--target-time-s", "0"]
-
 pytestmark = pytest.mark.usefixtures("small_grid")
-
-
-def main(argv: list[str], capsys) -> tuple[int, str]:
-    """Exit code and stderr of one CLI call (argparse's own exits included)."""
-    try:
-        code = cli.main(argv)
-    except SystemExit as exc:
-        code = exc.code
-    return code, capsys.readouterr().err
 
 
 def one_line(code: int, err: str, command: str) -> str:
@@ -43,7 +31,7 @@ def one_line(code: int, err: str, command: str) -> str:
 def finished(tmp_path, capsys) -> tuple[Path, bytes]:
     """A finished run's folder and its CSV's bytes."""
     out = tmp_path / "out"
-    assert main(["run", *GRID, "--out", str(out)], capsys)[0] == 0
+    assert cli_call(["run", *TINY_GRID, "--out", str(out)], capsys)[0] == 0
     return out, (out / store.CSV_NAME).read_bytes()
 
 
@@ -59,7 +47,7 @@ def finished(tmp_path, capsys) -> tuple[Path, bytes]:
 ], ids=lambda a: " ".join(a) if isinstance(a, list) else "")
 def test_a_forced_run_with_a_bad_grid_keeps_the_old_rows(finished, capsys, extra, words):
     out, before = finished
-    code, err = main(["run", *GRID, *extra, "--force", "--out", str(out)], capsys)
+    code, err = cli_call(["run", *TINY_GRID, *extra, "--force", "--out", str(out)], capsys)
     assert words in one_line(code, err, "run")
     assert (out / store.CSV_NAME).read_bytes() == before
     assert sorted(p.name for p in out.iterdir()) == ["meta.json", "results.csv"]  # no .bak
@@ -68,7 +56,7 @@ def test_a_forced_run_with_a_bad_grid_keeps_the_old_rows(finished, capsys, extra
 def test_a_forced_run_of_a_good_grid_replaces_the_rows(finished, capsys):
     """Near miss of the refusals above: the same --force with a valid grid does replace."""
     out, _ = finished
-    assert main(["run", *GRID, "--force", "--out", str(out)], capsys)[0] == 0
+    assert cli_call(["run", *TINY_GRID, "--force", "--out", str(out)], capsys)[0] == 0
     assert (out / "results.csv.bak").is_file()
 
 
@@ -86,8 +74,8 @@ def _toml(tmp_path: Path, text: str) -> str:
 ])
 def test_a_bad_config_is_refused_before_the_folder_exists(tmp_path, capsys, text, words):
     out = tmp_path / "out"
-    grid = GRID[:2] + GRID[6:]  # without --k and --m: the file's ks and ms
-    code, err = main(["run", *grid, "--config", _toml(tmp_path, text), "--out", str(out)],
+    grid = TINY_GRID[:2] + TINY_GRID[6:]  # without --k and --m: the file's ks and ms
+    code, err = cli_call(["run", *grid, "--config", _toml(tmp_path, text), "--out", str(out)],
                      capsys)
     assert words in one_line(code, err, "run")
     assert not out.exists()
@@ -97,12 +85,12 @@ def test_a_known_solver_option_is_accepted(tmp_path, capsys):
     """Near miss of the option refusal: a real option of the solver runs."""
     out = tmp_path / "out"
     config = _toml(tmp_path, '[solver_options.osqp]\nmax_iter = 400\n')
-    grid = [*GRID[:7], "osqp", *GRID[8:]]
-    assert main(["run", *grid, "--config", config, "--out", str(out)], capsys)[0] == 0
+    grid = [*TINY_GRID[:7], "osqp", *TINY_GRID[8:]]
+    assert cli_call(["run", *grid, "--config", config, "--out", str(out)], capsys)[0] == 0
 
 
 def test_an_endless_config_file_is_read_only_to_its_cap(tmp_path, capsys):
-    code, err = main(["run", *GRID, "--config", "/dev/zero", "--out", str(tmp_path / "o")],
+    code, err = cli_call(["run", *TINY_GRID, "--config", "/dev/zero", "--out", str(tmp_path / "o")],
                      capsys)
     assert "not a grid config" in one_line(code, err, "run")
 
@@ -112,7 +100,7 @@ def test_a_truncated_gzip_csv_is_one_line(finished, capsys):
     out, before = finished
     (out / store.CSV_NAME).unlink()
     (out / "results.csv.gz").write_bytes(gzip.compress(before)[:200])
-    code, err = main(["report", str(out)], capsys)
+    code, err = cli_call(["report", str(out)], capsys)
     assert "damaged or truncated gzip" in one_line(code, err, "report")
 
 
@@ -126,7 +114,7 @@ def test_a_meta_of_the_wrong_types_is_one_line(finished, capsys, edit, words):
     out, _ = finished
     meta = out / store.META_NAME
     meta.write_text(json.dumps(edit(json.loads(meta.read_text()))))
-    code, err = main(["report", str(out)], capsys)
+    code, err = cli_call(["report", str(out)], capsys)
     assert words in one_line(code, err, "report")
 
 
@@ -134,10 +122,10 @@ def test_a_deep_or_huge_meta_is_one_line(finished, capsys, monkeypatch):
     out, _ = finished
     meta = out / store.META_NAME
     meta.write_text("[" * 100_000 + "]" * 100_000)
-    assert "nested too deeply" in one_line(*main(["report", str(out)], capsys), "report")
+    assert "nested too deeply" in one_line(*cli_call(["report", str(out)], capsys), "report")
     monkeypatch.setattr(results, "MAX_META_BYTES", 1000)
     meta.write_text(json.dumps({"pad": "x" * 2000}))
-    assert "over 0 MB" in one_line(*main(["report", str(out)], capsys), "report")
+    assert "over 0 MB" in one_line(*cli_call(["report", str(out)], capsys), "report")
 
 
 def test_a_good_meta_reads_back_and_markup_is_inert(finished):
@@ -183,7 +171,7 @@ def test_a_symlinked_report_is_refused_and_its_target_untouched(finished, capsys
     target = tmp_path / "elsewhere.md"
     target.write_text("keep me")
     (out / "report.md").symlink_to(target)
-    code, err = main(["report", str(out)], capsys)
+    code, err = cli_call(["report", str(out)], capsys)
     assert "is a symlink" in one_line(code, err, "report")
     assert target.read_text() == "keep me"
 
@@ -193,7 +181,7 @@ def test_a_symlinked_report_is_refused_and_its_target_untouched(finished, capsys
                                           (["--k", "1,100000"], "at most 1024")])
 def test_precision_counts_are_bounded(tmp_path, capsys, extra, words):
     out = tmp_path / "out"
-    code, err = main(["precision", *extra, "--out", str(out)], capsys)
+    code, err = cli_call(["precision", *extra, "--out", str(out)], capsys)
     assert words in one_line(code, err, "precision")
     assert not out.exists()
 
@@ -210,7 +198,7 @@ def test_the_precision_hint_names_a_command_that_works(finished, tmp_path):
 @pytest.mark.parametrize("module", ["import", "class", "random"])
 def test_an_unimportable_module_name_is_refused(tmp_path, capsys, module):
     out = tmp_path / "out"
-    code, err = main(["export", "--set", "agreement", "--module", module, "--out", str(out)],
+    code, err = cli_call(["export", "--set", "agreement", "--module", module, "--out", str(out)],
                      capsys)
     assert "could not be imported" in one_line(code, err, "export")
     assert not out.exists()
@@ -223,7 +211,7 @@ def test_without_pyarrow_the_export_writes_nothing(tmp_path, capsys, monkeypatch
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name, *a: None if name == "pyarrow" else real(name, *a))
     out = tmp_path / "out"
-    code, err = main(["export", "--set", "agreement", "--out", str(out)], capsys)
+    code, err = cli_call(["export", "--set", "agreement", "--out", str(out)], capsys)
     assert "needs pyarrow" in one_line(code, err, "export")
     assert not out.exists()
 
@@ -234,14 +222,14 @@ def test_without_pyarrow_the_export_writes_nothing(tmp_path, capsys, monkeypatch
     (["run", "--modes"], "run"), (["precision", "--count", "0"], "precision"),
 ])
 def test_argparse_errors_are_one_line_with_a_pointer_to_help(capsys, argv, command):
-    code, err = main(argv, capsys)
+    code, err = cli_call(argv, capsys)
     line = one_line(code, err, command)
     assert line.endswith(f"(see `dualnet-bench {command} --help`)")
     assert "usage:" not in err
 
 
 def test_an_unknown_command_is_one_line(capsys):
-    code, err = main(["bogus"], capsys)
+    code, err = cli_call(["bogus"], capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1 and "invalid choice" in err
 
 
@@ -265,7 +253,7 @@ def test_the_shipped_pandas_own_urdf_is_placed_where_it_reaches(capsys, monkeypa
         monkeypatch.setattr(scenario_robots, "_starts", lambda arm, q_start: [q_start])
     scenario_robots._start.cache_clear()
     spec = models.spec("panda")
-    code, err = main(["problems", "--urdf", str(models.robots_dir() / spec.urdf), "--frame",
+    code, err = cli_call(["problems", "--urdf", str(models.robots_dir() / spec.urdf), "--frame",
                       spec.frame, "--count", "2"], capsys)
     scenario_robots._start.cache_clear()
     if starts == "all":
@@ -284,6 +272,6 @@ def test_the_shipped_pandas_own_urdf_is_placed_where_it_reaches(capsys, monkeypa
 ])
 def test_the_other_commands_bound_their_numbers(tmp_path, capsys, argv, words):
     out = ["--out", str(tmp_path / "o")] if argv[0] in ("export", "precision") else []
-    code, err = main([*argv, *out], capsys)
+    code, err = cli_call([*argv, *out], capsys)
     assert words in one_line(code, err, argv[0])
     assert not (tmp_path / "o").exists()

@@ -6,19 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import two_arm_qp
 
 import solvers
 from solvers.base import Solver
 from solvers.problem import CoopQP
 
 QP_NAMES = [n for n in solvers.available() if not n.startswith("dualnet")]
-
-
-def _qp(scale: float = 0.5, seed: int = 0, ms: tuple[int, ...] = (6, 7)) -> CoopQP:
-    rng = np.random.default_rng(seed)
-    J = [rng.standard_normal((3, m)) for m in ms]
-    return CoopQP(J, scale * np.array([1.0, -0.5, 0.2]), [-np.ones(m) for m in ms],
-                  [np.ones(m) for m in ms])
 
 
 # --- the protocol's rules, on doubles --------------------------------------------------------
@@ -57,7 +51,7 @@ def _ok(qp, **kw):
 
 @pytest.mark.parametrize("where", ["prepare", "run"])
 def test_an_exception_is_an_error_result(where):
-    res = Double(_ok, fail=where).solve(_qp())
+    res = Double(_ok, fail=where).solve(two_arm_qp())
     assert res.status == "error" and not res.found and res.x is None
     assert f"{where} exploded" in res.extras["reason"]
     assert (res.runtime >= 0) == (where == "run")
@@ -71,7 +65,7 @@ def test_an_exception_is_an_error_result(where):
     (lambda qp: np.zeros(qp.size + 1), False),
 ])
 def test_keep_rule_nan_or_wrong_size_x_is_an_error(x, kept):
-    res = Double(lambda qp: _ok(qp, x=x(qp))).solve(_qp())
+    res = Double(lambda qp: _ok(qp, x=x(qp))).solve(two_arm_qp())
     assert (res.status == "optimal") is kept and res.found is kept
     assert (res.x is not None) is kept
     if not kept:
@@ -81,7 +75,7 @@ def test_keep_rule_nan_or_wrong_size_x_is_an_error(x, kept):
 @pytest.mark.parametrize("status, ours", [("optimal", "optimal"), ("OPTIMAL", "error"),
                                           ("solved", "error"), (3, "error")])
 def test_unknown_backend_status_is_an_error(status, ours):
-    res = Double(lambda qp: _ok(qp, status=status)).solve(_qp())
+    res = Double(lambda qp: _ok(qp, status=status)).solve(two_arm_qp())
     assert res.status == ours
     if ours == "error":
         assert "unknown backend status" in res.extras["reason"] and res.x is None
@@ -92,18 +86,18 @@ def test_unknown_backend_status_is_an_error(status, ours):
 def test_max_iter_past_the_limit_is_time_limit(delay_s, limit_s, ours):
     solver = Double(lambda qp: _ok(qp, status="max_iter"), delay_s=delay_s)
     solver.time_limit_s = limit_s
-    res = solver.solve(_qp())
+    res = solver.solve(two_arm_qp())
     assert res.status == ours and not res.found and res.x is not None
 
 
 def test_optimal_past_the_limit_stays_optimal():
     solver = Double(_ok, delay_s=0.02)
     solver.time_limit_s = 0.01
-    assert solver.solve(_qp()).status == "optimal"
+    assert solver.solve(two_arm_qp()).status == "optimal"
 
 
 def test_warm_start_history_and_previous_are_carried():
-    qp = _qp()
+    qp = two_arm_qp()
     solver = Double(lambda qp: _ok(qp, x=np.full(qp.size, float(solver.calls))))
     solver.calls = 1
     first = solver.solve(qp)
@@ -123,7 +117,7 @@ def test_warm_start_history_and_previous_are_carried():
 
 
 def test_warm_start_of_the_wrong_size_is_dropped():
-    qp, other = _qp(), _qp(ms=(4, 5, 6))
+    qp, other = two_arm_qp(), two_arm_qp(ms=(4, 5, 6))
     solver = Double(_ok)
     warm = solver.solve(other)
     solver.solve(qp, warm)
@@ -142,7 +136,7 @@ def _snapshot(qp: CoopQP) -> list[np.ndarray]:
     lambda qp: qp.stacked().A.__setitem__((0, 0), 0.0),
 ])
 def test_a_solver_cannot_change_the_qp(attack):
-    qp = _qp()
+    qp = two_arm_qp()
     before = _snapshot(qp)
 
     def run(qp):
@@ -160,7 +154,7 @@ def test_a_solver_cannot_change_the_qp(attack):
 
 def test_a_harmless_solver_leaves_the_qp_alone():
     """The near miss of the attacks above: reading is allowed and leaves the QP as it was."""
-    qp = _qp()
+    qp = two_arm_qp()
     before = _snapshot(qp)
     res = Double(lambda qp: _ok(qp, x=np.zeros(qp.size) + qp.A_dense.sum() * 0)).solve(qp)
     assert res.status == "optimal"
@@ -172,9 +166,9 @@ def test_a_harmless_solver_leaves_the_qp_alone():
                                   "cvxpy"])
 def test_the_next_solve_does_not_change_a_returned_result(name):
     solver = solvers.make(name, "high")
-    first = solver.solve(_qp(scale=0.5))
+    first = solver.solve(two_arm_qp(scale=0.5))
     kept = [None if v is None else v.copy() for v in (first.x, first.y, first.z_box)]
-    solver.solve(_qp(scale=0.9, seed=1))
+    solver.solve(two_arm_qp(scale=0.9, seed=1))
     for a, b in zip(kept, (first.x, first.y, first.z_box), strict=True):
         assert (a is None) == (b is None)
         if a is not None:
@@ -187,7 +181,7 @@ def test_solving_other_qps_leaves_a_qps_cached_forms_alone(name):
     the first QP's cached stacked forms: OSQP keeps the matrix it was set up with and rebinds
     its `.data` on every update, so it gets a copy."""
     solver = solvers.make(name, "mid")
-    first, others = _qp(seed=0), [_qp(seed=s) for s in (1, 2)]
+    first, others = two_arm_qp(seed=0), [two_arm_qp(seed=s) for s in (1, 2)]
     forms = {box: first.csc(box).toarray() for box in ((), (1.0,), (1.0, -1.0))}
     solver.solve(first)
     for qp in others:

@@ -10,12 +10,12 @@ import sys
 import numpy as np
 import pytest
 import qpsolvers
+from conftest import two_arm_qp
 
 import solvers
 from solvers.base import STATUSES, Result
 from solvers.clarabel_ import ClarabelSolver
 from solvers.osqp_ import OSQPSolver
-from solvers.problem import CoopQP
 from solvers.proxsuite_ import ProxSuiteSolver
 from solvers.qpsolvers_ import tolerance_options
 
@@ -23,13 +23,6 @@ BACKENDS = ("osqp", "proxsuite", "proxsuite-modules", "clarabel", "cvxpy", "daqp
 #: The native wrappers, each with the name of its preset table (`Solver.tolerance_options`).
 NATIVE = ("osqp", "proxsuite", "clarabel", "daqp")
 QP_NAMES = [n for n in solvers.available() if not n.startswith("dualnet")]
-
-
-def _qp(scale: float = 0.5, seed: int = 0, ms: tuple[int, ...] = (6, 7)) -> CoopQP:
-    rng = np.random.default_rng(seed)
-    J = [rng.standard_normal((3, m)) for m in ms]
-    return CoopQP(J, scale * np.array([1.0, -0.5, 0.2]), [-np.ones(m) for m in ms],
-                  [np.ones(m) for m in ms])
 
 
 def test_available_lists_every_backend():
@@ -57,7 +50,7 @@ def test_every_solver_keeps_the_interface(name):
     versions = solver.versions()
     assert versions and all(isinstance(k, str) and isinstance(v, str)
                             for k, v in versions.items())
-    qp = _qp()
+    qp = two_arm_qp()
     res = solver.solve(qp)
     assert isinstance(res, Result) and res.status in STATUSES
     assert res.found and res.x.shape == (qp.size,)
@@ -122,14 +115,14 @@ def test_the_presets_own_backend_names_are_accepted_by_hand(name):
     else:
         options = type(solvers.make(name)).tolerance_options(tol)
     assert options or name == "qpsolvers:quadprog"
-    result = solvers.make(name, "mid", **options).solve(_qp())
+    result = solvers.make(name, "mid", **options).solve(two_arm_qp())
     assert result.found, (name, result.extras)
 
 
 def test_unlisted_backend_options_pass_through_to_the_backend():
     if "qpsolvers:scs" not in solvers.available():
         pytest.skip("scs is not installed")
-    result = solvers.make("qpsolvers:scs", "mid", no_such_option=1).solve(_qp())
+    result = solvers.make("qpsolvers:scs", "mid", no_such_option=1).solve(two_arm_qp())
     assert result.status == "error" and "no_such_option" in result.extras["reason"]
 
 
@@ -150,14 +143,14 @@ def test_backend_exception_is_an_error_result(monkeypatch):
         raise RuntimeError("backend exploded")
 
     monkeypatch.setattr(qpsolvers, "solve_problem", boom)
-    res = solvers.make("qpsolvers:daqp").solve(_qp())
+    res = solvers.make("qpsolvers:daqp").solve(two_arm_qp())
     assert res.status == "error" and not res.found and res.x is None
     assert "backend exploded" in res.extras["reason"]
 
 
 @pytest.mark.parametrize("name", QP_NAMES)
 def test_infeasible_is_not_found_and_raises_nothing(name):
-    res = solvers.make(name, "mid").solve(_qp(scale=40.0))
+    res = solvers.make(name, "mid").solve(two_arm_qp(scale=40.0))
     assert not res.found and res.status != "optimal"
 
 
@@ -167,7 +160,7 @@ def test_reused_workspace_answers_as_a_fresh_one(name):
     """Set-up is reused per shape; alternating shapes must not mix workspaces up."""
     reused = solvers.make(name, "high")
     for seed, ms in enumerate([(6, 7), (4, 5, 6), (6, 7), (4, 5, 6), (6, 7)]):
-        qp = _qp(scale=0.9, seed=seed, ms=ms)
+        qp = two_arm_qp(scale=0.9, seed=seed, ms=ms)
         a, b = reused.solve(qp), solvers.make(name, "high").solve(qp)
         assert a.found and b.found
         assert np.max(np.abs(a.x - b.x)) <= 1e-6
@@ -176,7 +169,7 @@ def test_reused_workspace_answers_as_a_fresh_one(name):
 
 
 def test_proxsuite_warm_from_vectors_of_another_solver():
-    qp = _qp(scale=1.5)
+    qp = two_arm_qp(scale=1.5)
     other = solvers.make("osqp", "high").solve(qp)
     for mode in ("previous", "extrapolate"):
         res = solvers.make("proxsuite", "high", warm_mode=mode).solve(qp, warm=other)
@@ -185,9 +178,9 @@ def test_proxsuite_warm_from_vectors_of_another_solver():
 
 def test_pinv_says_when_clipping_breaks_the_task():
     solver = solvers.make("pinv", "mid")
-    inside = solver.solve(_qp(scale=0.2))
+    inside = solver.solve(two_arm_qp(scale=0.2))
     assert inside.found and not inside.extras["clipped"]
-    clipped = solver.solve(_qp(scale=3.0))
+    clipped = solver.solve(two_arm_qp(scale=3.0))
     assert clipped.extras["clipped"] and not clipped.found
     assert clipped.extras["equality_residual"] > 1e-6
 
@@ -197,7 +190,7 @@ def test_decentralised_proxsuite_meets_the_team_duality_gap(preset):
     # the team's gap is the sum of the k modules' gaps: each module must check eps/k
     from bench.measure.metrics import evaluate
 
-    qp = _qp(scale=1.5, seed=2, ms=(6,) * 32)  # feasible, 4 bounds active
+    qp = two_arm_qp(scale=1.5, seed=2, ms=(6,) * 32)  # feasible, 4 bounds active
     result = solvers.make("proxsuite-modules", preset).solve(qp)
     m = evaluate(qp, result, None, preset)
     assert result.found and m.duality_gap <= solvers.get_preset(preset).eps_abs
@@ -212,7 +205,7 @@ def test_warm_modes_agree(name):
         solver = solvers.make(name, "high", **({} if mode is None else {"warm_mode": mode}))
         warm, xs = None, []
         for t in range(4):
-            warm = solver.solve(_qp(scale=0.9 + 0.05 * t, seed=0), warm)
+            warm = solver.solve(two_arm_qp(scale=0.9 + 0.05 * t, seed=0), warm)
             assert warm.found, (mode, t, warm.extras)
             xs.append(warm.x)
         answers.append(np.array(xs))
