@@ -62,6 +62,8 @@ from solvers.problem import CoopQP, speed_bounds  # noqa: E402
 
 NATIVE = ("osqp", "proxsuite", "clarabel", "daqp")
 RNG = np.random.default_rng(0)
+#: Each goal's line with its verdict, printed again together at the end.
+GOALS: list[str] = []
 
 
 def interval(ts: np.ndarray, other: np.ndarray | None = None, n: int = 1000) -> tuple:
@@ -88,6 +90,19 @@ def row(name: str, ts: np.ndarray, failed: int) -> str:
 
 def x_ratio(stat: tuple) -> str:
     return f"{stat[0]:.2f} x [{stat[1]:.2f}, {stat[2]:.2f}]"
+
+
+def goal(name: str, stat: tuple, bound: float, at_least: bool, text: str, shown: str) -> None:
+    """Print (and keep for the summary) a goal's figure with its 95% interval and a verdict:
+    met when the whole interval meets the bound, missed when none of it does; `shown` is the
+    bound as the goal states it."""
+    lo, hi = stat[1], stat[2]
+    met, missed = (lo >= bound, hi < bound) if at_least else (hi <= bound, lo > bound)
+    word = "met" if met else "missed" if missed else "inconclusive (the interval straddles it)"
+    line = (f"  GOAL {name}: {text} (goal {'>=' if at_least else '<='} {shown}): {word}; "
+            f"load {os.getloadavg()[0]:.2f}")
+    GOALS.append(line)
+    print(line)
 
 
 def roll_out(sc, periods: int, period_s: float, start: int = 0) -> list[CoopQP]:
@@ -153,7 +168,8 @@ def median(times: dict, name: str) -> float:
     return float(np.median(times[name]))
 
 
-def report(title: str, times: dict, contenders: list[Contender]) -> None:
+def report(title: str, times: dict, contenders: list[Contender],
+           whole: tuple[str, float] | None = None) -> None:
     print(f"\n{title}   (load {os.getloadavg()[0]:.2f} at the end)")
     for c in contenders:
         print(row(c.name, times[c.name], c.failed))
@@ -173,19 +189,21 @@ def report(title: str, times: dict, contenders: list[Contender]) -> None:
             for name in ("dualnet thin (whole call)", "dualnet thin (on buffers)"):
                 print(f"  fastest native raw call ({best}) / {name}: "
                       f"{x_ratio(interval(times[best], times[name]))}")
-    if "daqp.Model raw" in times:
-        print("  daqp.Model raw / dualnet thin (whole call): "
-              f"{x_ratio(interval(times['daqp.Model raw'], times['dualnet thin (whole call)']))}"
-              "   (goals: >= 3 x warm on the 5.1 square, >= 1 x cold)")
+    if "daqp.Model raw" in times and whole is not None:
+        stat = interval(times["daqp.Model raw"], times["dualnet thin (whole call)"])
+        goal(whole[0], stat, whole[1], True, "daqp.Model raw / dualnet thin (whole call, per-arm "
+             f"copy-in) {x_ratio(stat)}", f"{whole[1]:g} x")
     print("  dualnet full path / dualnet kernel: "
           f"{x_ratio(interval(net, times['dualnet kernel']))}; dualnet full path in all "
           f"{np.median(net) * 1e6:.2f} us")
 
 
-def case(title: str, qps: list[CoopQP], rounds: int, warm: bool) -> dict:
+def case(title: str, qps: list[CoopQP], rounds: int, warm: bool,
+         whole: tuple[str, float] | None = None) -> dict:
+    """One case's race and report; `whole`: the name and bound of its thin whole-call goal."""
     cs = contenders()
     times = race(qps, cs, rounds, warm)
-    report(title, times, cs)
+    report(title, times, cs, whole)
     return times
 
 
@@ -204,15 +222,21 @@ def big_team(periods: int, tol: float = 1e-6) -> None:
           f"{numba.threading_layer()}, OMP_WAIT_POLICY {os.environ.get('OMP_WAIT_POLICY')})")
     for c in cs:
         print(row(c.name, times[c.name], c.failed))
+    serial = interval(times["serial kernel"])
+    goal("k = 1024 serial", serial, 1.1e-3, False, f"serial kernel {serial[0] * 1e3:.3f} ms "
+         f"[{serial[1] * 1e3:.3f}, {serial[2] * 1e3:.3f}]", "1.1 ms")
     peers = {c.name: median(times, c.name) for c in cs[2:4] if c.failed == 0}
     if peers:
         best = min(peers, key=peers.get)
-        print(f"  fastest peer ({best}) / serial kernel: "
-              f"{x_ratio(interval(times[best], times['serial kernel']))}   (goal >= 9 x)")
-    print(f"  serial kernel {median(times, 'serial kernel') * 1e3:.3f} ms (goal <= 1.1 ms); "
-          f"serial / parallel on {cores} threads: "
-          f"{x_ratio(interval(times['serial kernel'], times['parallel kernel']))} "
-          f"(goal >= 1.7 x with an idle core)")
+        stat = interval(times[best], times["serial kernel"])
+        goal("k = 1024 vs fastest peer", stat, 9.0, True,
+             f"fastest peer ({best}) / serial kernel {x_ratio(stat)}", "9 x")
+    else:
+        GOALS.append("  GOAL k = 1024 vs fastest peer: no peer solved every QP: missed")
+        print(GOALS[-1])
+    stat = interval(times["serial kernel"], times["parallel kernel"])
+    goal("k = 1024 parallel / serial", stat, 1.7, True, f"serial / parallel kernel on {cores} "
+         f"threads {x_ratio(stat)} (the goal is for an idle second core: see the load)", "1.7 x")
 
 
 def template_k2() -> None:
@@ -224,7 +248,9 @@ def template_k2() -> None:
           f"(load {os.getloadavg()[0]:.2f})")
     for c in cs:
         print(row(c.name, times[c.name], c.failed))
-    print("  goal: dualnet solve <= 8 us in all")
+    stat = interval(times["dualnet solve"])
+    goal("template solve() at k = 2", stat, 8e-6, False, f"dualnet solve {us(stat).strip()}",
+         "8 us")
 
 
 def scale(ks: list[int], periods: int) -> None:
@@ -272,6 +298,7 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.2f}; python {platform.python_version()}; "
           f"tolerance {TOL:g} unless said")
     only = set(args.only or ("a", "b", "c", "d", "k2"))
+    began = time.perf_counter()
     with threadpool_limits(1):
         gc.disable()
         try:
@@ -282,10 +309,10 @@ def main() -> None:
             if "a" in only:
                 square = roll_out(paper_transport(), args.periods, 1e-3, start)
                 case(f"(a) 5.1 square, k = 2, T_s = 1 ms, warm, {args.periods} periods from "
-                     f"{args.start_s:g} s", square, 1, True)
+                     f"{args.start_s:g} s", square, 1, True, ("5.1 whole call, warm", 3.0))
             if "b" in only:
                 case(f"(b) 20 unrelated Puma 560 QPs, k = 1, cold, {args.repeats} passes",
-                     unrelated_puma(20), args.repeats, False)
+                     unrelated_puma(20), args.repeats, False, ("unrelated, cold", 1.0))
             if "c" in only:
                 case(f"(c) random team, k = 64, m = 6, warm, {args.team_periods} periods",
                      roll_out(random_team(64, 6, seed=0), args.team_periods, 1e-3), 1, True)
@@ -295,6 +322,9 @@ def main() -> None:
                 template_k2()
         finally:
             gc.enable()
+    print(f"\ngoals of the run ({time.perf_counter() - began:.0f} s in all, load "
+          f"{os.getloadavg()[0]:.2f} at the end):")
+    print("\n".join(GOALS) or "  none measured")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,9 @@ view of the object's buffer that the next solve overwrites. Per-arm float64 arra
 layout, in a list or tuple) go straight into the compiled call (its entry, compiled once per
 team size); stacked arrays and other input (lists of numbers, integer arrays) are converted
 and copied in Python first. A controller may also write into those buffers itself and call
-`solve()` with no arguments.
+`solve()` with no arguments: `arm_J[i]`, `arm_lower[i]`, `arm_upper[i]` are arm i's unpadded
+views (write a Jacobian straight into one with numpy's `out=`), `v` its task rows; that is
+the cheapest whole call (no caller's array crosses into the compiled call).
 Bad input (a wrong shape, NaN or inf, lower > upper) is one ValueError sentence, raised before
 the solver runs: the history is left as it was (a wrong shape copies nothing; data with NaN
 stays in the buffers until the next one is copied in).
@@ -119,6 +121,10 @@ class TeamBuffers:
         self._lov = [self.lower[i, :m] for i, m in enumerate(self.ms)]
         self._hiv = [self.upper[i, :m] for i, m in enumerate(self.ms)]
         self._entries: list[Any] = [None, None, None]  # per-arm entries, by v's dimensions
+
+    arm_J = property(lambda self: tuple(self._Jv), doc="arm i's J_i (n, m_i): a buffer view")
+    arm_lower = property(lambda self: tuple(self._lov), doc="arm i's lower bounds: a view")
+    arm_upper = property(lambda self: tuple(self._hiv), doc="arm i's upper bounds: a view")
 
     def copy_in(self, J: Any, v: Any, lower: Any, upper: Any) -> None:
         """J, v, bounds into the buffers; every shape is checked (a ValueError sentence)

@@ -212,3 +212,16 @@ def test_daqp_team_hands_over_only_what_changed():
         assert thin.status == "optimal" and np.max(np.abs(x - exact_solve(case).x)) < 1e-7
     # the same data again: no update; wider bounds: the bounds alone; a new J: A and bounds
     assert spy.updates == [{"bupper", "blower"}, {"A", "bupper", "blower"}]
+
+
+def test_writing_into_the_arm_views_is_the_same_solve():
+    qps = path(2)
+    given, views = NetworkTeam(qps[0].ms), NetworkTeam(qps[0].ms)
+    for qp in qps:
+        x = given.solve(*data(qp)).copy()
+        for i, (J, lo, hi) in enumerate(zip(qp.jacobians, qp.lower, qp.upper, strict=True)):
+            np.copyto(views.arm_J[i], J)
+            np.copyto(views.arm_lower[i], lo)
+            np.copyto(views.arm_upper[i], hi)
+        views.v[...] = qp.targets
+        assert np.array_equal(views.solve(), x) and views.iterations == given.iterations
