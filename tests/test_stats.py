@@ -97,3 +97,20 @@ def test_blocked_quantile_equals_the_direct_cumulative_sum(n: int, kind: str, q:
     assert empty[0] and (np.isnan(got) == empty).all()
     one = stats.weighted(sample, np.ones(n_units), kind, q=q)
     assert one.shape == () and one == _direct(sample, np.ones(n_units), kind, q)
+
+
+@pytest.mark.parametrize("n_sets", [2, 6])  # blocks within sets, and whole sets
+def test_a_categorical_column_gets_the_design_of_its_text(n_sets: int) -> None:
+    rng = np.random.default_rng(n_sets)
+    names = [f"random-k2-m6-seed{s}-b0.5-{i:04d}" for s in range(n_sets) for i in range(12)]
+    problems = pd.Series(rng.permutation(names * 3))  # every problem thrice, shuffled
+    text, cats = problems.astype(str), problems.astype("category")
+    plain, coded = stats.design(text), stats.design(cats)
+    assert coded.text == plain.text and coded.n_units == plain.n_units
+    assert coded.names.tolist() == plain.names.tolist()
+    np.testing.assert_array_equal(coded.codes, plain.codes)
+    part = cats[cats.index % 5 == 1]  # a group's rows: the frame's categories, fewer rows
+    np.testing.assert_array_equal(coded.units_of(part), plain.units_of(text[part.index]))
+    assert coded.lut is not None and plain.lut is None
+    with pytest.raises(ValueError, match="no unit"):
+        plain.units_of(pd.Series(["elsewhere-0001"]))

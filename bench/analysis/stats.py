@@ -47,37 +47,64 @@ def trajectory(problems: pd.Series) -> pd.Series:
     return problems.astype(str).str.replace(r"-\d+$", "", regex=True)
 
 
+#: The sets of the categories of the last few categorical problem columns (by identity: the
+#: groups of one frame share its column's categories), so a group's design looks its
+#: problems' sets up rather than parsing their names again.
+_SETS: dict[int, tuple[pd.Index, pd.Series]] = {}
+
+
+def _category_sets(categories: pd.Index) -> pd.Series:
+    hit = _SETS.get(id(categories))
+    if hit is None or hit[0] is not categories:
+        if len(_SETS) >= 4:
+            _SETS.pop(next(iter(_SETS)))
+        hit = (categories, trajectory(pd.Series(categories)))
+        _SETS[id(categories)] = hit
+    return hit[1]
+
+
 @dataclass(frozen=True)
 class Design:
     """The resampling units of a group of problems: `names` are its distinct problems (in
     order of first appearance), `codes` the unit of each (0..n_units-1); `text` says what a
-    unit is ('17 sets', 'blocks of 5 samples in 1 set')."""
+    unit is ('17 sets', 'blocks of 5 samples in 1 set'). Where the problems were categorical,
+    `dtype` is theirs and `lut` the unit of each category (-1: not in the group)."""
 
     names: pd.Index
     codes: np.ndarray
     n_units: int
     text: str
+    dtype: pd.CategoricalDtype | None = None
+    lut: np.ndarray | None = None
 
     def units_of(self, problems: pd.Series) -> np.ndarray:
-        """The unit code of each of `problems` (looked up per category where they are
-        categorical: one lookup per distinct name, not per row)."""
-        if isinstance(problems.dtype, pd.CategoricalDtype):
+        """The unit code of each of `problems` (by category code where they share the
+        design's categories: no name is looked up)."""
+        if self.lut is not None and (problems.dtype is self.dtype
+                                     or problems.dtype == self.dtype):
             codes = problems.cat.codes.to_numpy()
-            at = self.names.get_indexer(problems.cat.categories.astype(str))
-            pos = np.where(codes >= 0, at[codes], -1)
+            units = np.where(codes >= 0, self.lut[codes], -1)
         else:
             pos = self.names.get_indexer(problems.astype(str))
-        if (pos < 0).any():
+            units = np.where(pos >= 0, self.codes[pos], -1)
+        if (units < 0).any():
             raise ValueError("a problem outside the design's problems has no unit.")
-        return self.codes[pos]
+        return units
 
 
 def design(problems: pd.Series, min_clusters: int = MIN_CLUSTERS, block: int = BLOCK
            ) -> Design:
     """Units over the distinct `problems`: their sets where there are at least
     `min_clusters`, else blocks of `block` consecutive samples (by sample index) of each set."""
-    names = pd.Series(pd.unique(problems)).astype(str)
-    sets = trajectory(names)
+    categorical = isinstance(problems.dtype, pd.CategoricalDtype)
+    if categorical:
+        seen = pd.unique(problems.cat.codes.to_numpy())  # in order of first appearance
+        seen = seen[seen >= 0]
+        names = pd.Series(problems.cat.categories[seen]).astype(str)
+        sets = _category_sets(problems.cat.categories).iloc[seen].reset_index(drop=True)
+    else:
+        names = pd.Series(pd.unique(problems)).astype(str)
+        sets = trajectory(names)
     n_sets = sets.nunique()
     if n_sets >= min_clusters:
         labels, text = sets, f"{n_sets} sets"
@@ -88,7 +115,11 @@ def design(problems: pd.Series, min_clusters: int = MIN_CLUSTERS, block: int = B
         text = (f"blocks of {block} consecutive samples in {n_sets} set"
                 f"{'s' if n_sets != 1 else ''}")
     codes, uniques = pd.factorize(labels)
-    return Design(pd.Index(names), codes, len(uniques), text)
+    if not categorical:
+        return Design(pd.Index(names), codes, len(uniques), text)
+    lut = np.full(len(problems.cat.categories), -1)
+    lut[seen] = codes
+    return Design(pd.Index(names), codes, len(uniques), text, problems.dtype, lut)
 
 
 @dataclass(frozen=True)
@@ -136,7 +167,7 @@ def weighted(sample: Sample, counts: np.ndarray, kind: str, q: float = 0.5,
     if sample.values.size == 0:
         return np.full(counts.shape[:-1], np.nan)
     if kind in ("mean", "sgm"):
-        counts = counts.astype(float)
+        counts = np.asarray(counts, dtype=float)  # no copy of the (float) resample counts
         v = np.log(sample.values + shift) if kind == "sgm" else sample.values
         n_units = counts.shape[-1]
         sums = np.bincount(sample.units, weights=v, minlength=n_units)
@@ -193,13 +224,14 @@ class _Cumulative:
 BATCH = 500
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=4)
 def resample_counts(n_units: int, resamples: int = RESAMPLES, seed: int = SEED
                     ) -> tuple[np.ndarray, ...]:
     """The unit multiplicities of every resample, in batches of BATCH (each (rows, n_units),
-    int64, read-only): the draws scipy.stats.bootstrap makes of the ids 0..n_units-1 with
-    `rng=np.random.default_rng(seed)` and `batch=BATCH` (one `integers(0, n_units, (rows,
-    n_units))` per batch), counted with one bincount rather than an ids x ids comparison.
+    whole numbers as float64, read-only): the draws scipy.stats.bootstrap makes of the ids
+    0..n_units-1 with `rng=np.random.default_rng(seed)` and `batch=BATCH` (one
+    `integers(0, n_units, (rows, n_units))` per batch), counted with one bincount rather than
+    an ids x ids comparison.
     Cached: every group of the same size is resampled on the same draws."""
     rng = np.random.default_rng(seed)
     batches = []
@@ -208,6 +240,7 @@ def resample_counts(n_units: int, resamples: int = RESAMPLES, seed: int = SEED
         ids = rng.integers(0, n_units, (rows, n_units), dtype="int64")
         flat = (ids + n_units * np.arange(rows)[:, None]).ravel()
         counts = np.bincount(flat, minlength=rows * n_units).reshape(rows, n_units)
+        counts = counts.astype(float)  # exact: small integers, the type the statistics use
         counts.flags.writeable = False
         batches.append(counts)
     return tuple(batches)
