@@ -2,7 +2,8 @@
 
 One run, BLAS at one thread, gc off while timing, OpenMP waiting passively. Each case is a
 sequence of QPs; every contender keeps its own state and answers, and the contenders take turns
-QP by QP (period by period), so load changes hit them alike. Per-call times are perf_counter
+QP by QP (period by period, in a new random order each time), so load changes and the caches a
+heavy solver leaves behind hit them alike. Per-call times are perf_counter
 intervals around the timed call only; medians with 95% bootstrap intervals (over QPs, paired
 for ratios). The contenders are in benchmarks/contenders.py:
 
@@ -136,18 +137,22 @@ def unrelated_puma(count: int) -> list[CoopQP]:
 
 
 def race(qps: list[CoopQP], contenders: list[Contender], rounds: int, warm: bool) -> dict:
-    """Per-call seconds of each contender, QP by QP in turn, `rounds` passes over `qps`."""
+    """Per-call seconds of each contender, QP by QP in turn (in a new random order for each
+    QP: the call right after a heavy solver's pays for the caches it left), `rounds` passes
+    over `qps`."""
     times = {c.name: [] for c in contenders}
     for c in contenders:
         c.reset()
         c.load(qps[0], warm)
         c.call()  # first-call set-up (compilation, factorisation) out of the sample
         c.keep()
+    order, shuffle = list(contenders), np.random.default_rng(1).shuffle
     for _ in range(rounds):
         for c in contenders:
             c.reset()
         for qp in qps:
-            for c in contenders:
+            shuffle(order)  # a new order per QP: no contender always runs after a heavy one
+            for c in order:
                 c.load(qp, warm)
                 t0 = time.perf_counter()
                 c.call()

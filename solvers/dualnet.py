@@ -202,16 +202,17 @@ def _positive(options: dict[str, Any], key: str, default: float | None) -> float
 
 def _entry(kernel: CPUDispatcher, qp: CoopQP):
     """The compiled team kernel for the types of `CoopQP.team`'s arrays and a workspace (the
-    same for every QP: looked up once per kernel)."""
-    entry = _ENTRIES.get(kernel)
+    same for every QP: looked up once per kernel, by id: hashing a dispatcher costs ~1 us)."""
+    entry = _ENTRIES.get(id(kernel))
     if entry is None:
         t = qp.team
         B, W, _ = team.workspace((qp.n,), qp.n)  # for their types
-        entry = _ENTRIES[kernel] = compiled(kernel, (t.J, t.lower, t.upper, t.targets, B, W))
+        entry = _ENTRIES[id(kernel)] = compiled(kernel, (t.J, t.lower, t.upper, t.targets, B,
+                                                         W))
     return entry
 
 
-_ENTRIES: dict[CPUDispatcher, Any] = {}
+_ENTRIES: dict[int, Any] = {}  # id of a module-level kernel -> its compiled entry
 
 
 class DualNet(Solver):

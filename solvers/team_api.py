@@ -15,12 +15,13 @@
 buffers (`J`, `v`, `lower`, `upper`, padded to m_max = max m_i: a padded joint has J = 0 and
 bounds [0, 0]), checks them, sets the start state, runs the team and returns x (sum m_i,), a
 view of the object's buffer that the next solve overwrites. Per-arm float64 arrays (any
-layout, in a list or tuple) go straight into the compiled call (its entry, compiled once per
-team size); stacked arrays and other input (lists of numbers, integer arrays) are converted
-and copied in Python first. A controller may also write into those buffers itself and call
-`solve()` with no arguments: `arm_J[i]`, `arm_lower[i]`, `arm_upper[i]` are arm i's unpadded
-views (write a Jacobian straight into one with numpy's `out=`), `v` its task rows; that is
-the cheapest whole call (no caller's array crosses into the compiled call).
+layout, in a list or tuple) go straight into the compiled call (numba's dispatch on their
+exact types, compiled once per team size and kind of input); stacked arrays and other
+input (lists of numbers, integer arrays) are converted and copied in Python first. A
+controller may also write into those buffers itself and call `solve()` with no arguments:
+`arm_J[i]`, `arm_lower[i]`, `arm_upper[i]` are arm i's unpadded views (write a Jacobian
+straight into one with numpy's `out=`), `v` its task rows; that is the cheapest whole call
+(no caller's array crosses into the compiled call).
 Bad input (a wrong shape, NaN or inf, lower > upper) is one ValueError sentence, raised before
 the solver runs: the history is left as it was (a wrong shape copies nothing; data with NaN
 stays in the buffers until the next one is copied in).
@@ -45,6 +46,9 @@ from numba.core.registry import CPUDispatcher
 
 from solvers import _team_calls as calls
 from solvers import _team_kernels as team
+from solvers._dispatch import READ, compiled, given
+
+__all__ = ["DaqpTeam", "NetworkTeam", "STATUS_NAMES", "TeamResult", "compiled"]
 
 STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
 _FAULTS = {team.BAD_J: "J_{i} has NaN or inf entries", team.BAD_V: "v for arm {i} has NaN or "
@@ -53,17 +57,7 @@ _FAULTS = {team.BAD_J: "J_{i} has NaN or inf entries", team.BAD_V: "v for arm {i
 _DAQP_STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -4: "max_iter", -7: "time_limit"}
 
 
-def compiled(kernel: CPUDispatcher, args: tuple) -> Any:
-    """The compiled function of `kernel` for the types of `args` (compiled here if new):
-    calling it skips numba's per-call type dispatch (~0.3 us)."""
-    sig = tuple(numba.typeof(a) for a in args)
-    if sig not in kernel.overloads:
-        kernel.compile(sig)
-    return kernel.overloads[sig].entry_point
-
-
 _F64 = np.dtype(np.float64)
-_READ = {d: types.Array(types.float64, d, "A", readonly=True) for d in (1, 2)}
 _NONE = np.empty(0)
 
 
@@ -80,27 +74,6 @@ def _vector(value: Any) -> np.ndarray:
     except (TypeError, ValueError):
         return _NONE
     return value if value.ndim == 1 else _NONE
-
-
-def _plain(parts: Any, ndim: int, k: int) -> bool:
-    """Whether `parts` is a tuple of k float64 arrays of `ndim` dimensions (any layout): what
-    the compiled entry may unbox (it checks neither types nor the tuple's length itself)."""
-    if type(parts) is not tuple or len(parts) != k:
-        return False
-    for p in parts:
-        if type(p) is not np.ndarray or p.dtype is not _F64 or p.ndim != ndim:
-            return False
-    return True
-
-
-def per_arm(kernel: CPUDispatcher, k: int, vdim: int, rest: tuple) -> Any:
-    """The compiled entry of `kernel` for k per-arm parts (J_i 2-D, bounds 1-D: tuples of
-    float64 arrays of any layout), v of `vdim` dimensions and the team's own `rest`."""
-    sig = (types.UniTuple(_READ[2], k), _READ[vdim], types.UniTuple(_READ[1], k),
-           types.UniTuple(_READ[1], k), *(numba.typeof(a) for a in rest))
-    if sig not in kernel.overloads:
-        kernel.compile(sig)
-    return kernel.overloads[sig].entry_point
 
 
 class TeamBuffers:
@@ -120,7 +93,7 @@ class TeamBuffers:
         self._Jv = [self.J[i, :, :m] for i, m in enumerate(self.ms)]
         self._lov = [self.lower[i, :m] for i, m in enumerate(self.ms)]
         self._hiv = [self.upper[i, :m] for i, m in enumerate(self.ms)]
-        self._entries: list[Any] = [None, None, None]  # per-arm entries, by v's dimensions
+        self._ready = False  # whether `given` has compiled (and closed) this team's call
 
     arm_J = property(lambda self: tuple(self._Jv), doc="arm i's J_i (n, m_i): a buffer view")
     arm_lower = property(lambda self: tuple(self._lov), doc="arm i's lower bounds: a view")
@@ -166,17 +139,16 @@ class TeamBuffers:
 
     def given(self, kernel: CPUDispatcher, J: Any, v: Any, lower: Any, upper: Any,
               rest: tuple) -> int | None:
-        """`kernel(J, v, lower, upper, *rest)` through its compiled entry where J, lower and
-        upper are per-arm tuples of float64 arrays and v one (1-D or 2-D); None otherwise (the
-        caller copies them in Python). Compiled once per kernel, team size and v's dimensions."""
-        if type(v) is not np.ndarray or v.dtype is not _F64 or not 1 <= v.ndim <= 2 or \
-                not (_plain(J, 2, self.k) and _plain(lower, 1, self.k) and
-                     _plain(upper, 1, self.k)):
-            return None
-        entry = self._entries[v.ndim]
-        if entry is None:
-            entry = self._entries[v.ndim] = per_arm(kernel, self.k, v.ndim, rest)
-        return entry(J, v, lower, upper, *rest)
+        """`kernel(J, v, lower, upper, *rest)` on per-arm tuples (`solvers._dispatch.given`);
+        None where they are not float64 arrays (the caller copies them in Python)."""
+        if self._ready:  # numba's dispatch closed for this kernel: straight to it
+            try:
+                return kernel(J, v, lower, upper, *rest)
+            except (TypeError, ValueError):  # not a compiled kind of input
+                pass
+        code = given(kernel, self.k, J, v, lower, upper, rest)
+        self._ready = self._ready or code is not None
+        return code
 
     def fault(self, code: int, J: Any, v: Any, lower: Any, upper: Any) -> None:
         """Raise the ValueError sentence of a compiled call's fault code (8 i + kind, negated):
@@ -244,7 +216,7 @@ class NetworkTeam(TeamBuffers):
         """The start state of the kernel alone (`solvers.dualnet`): lambda = y, and with
         `predict` lambda_{k-1} = y_prev, each only where finite with k n entries (else cold,
         or no prediction); checked and written in one compiled call."""
-        sig = (numba.typeof(self.B), _READ[1], _READ[1], types.boolean, types.int64,
+        sig = (numba.typeof(self.B), READ[1], READ[1], types.boolean, types.int64,
                types.int64, types.int64)  # any layout of y, y_prev
         if sig not in calls.write_start.overloads:
             calls.write_start.compile(sig)

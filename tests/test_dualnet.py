@@ -578,4 +578,4 @@ def test_fresh_solvers_share_the_compiled_team_call():
     before = dict(dualnet._ENTRIES)
     for _ in range(3):
         DualNet("mid").solve(qp)
-    assert dualnet._ENTRIES == before and DualNet.kernel in before
+    assert dualnet._ENTRIES == before and id(DualNet.kernel) in before
