@@ -225,3 +225,20 @@ def test_writing_into_the_arm_views_is_the_same_solve():
             np.copyto(views.arm_upper[i], hi)
         views.v[...] = qp.targets
         assert np.array_equal(views.solve(), x) and views.iterations == given.iterations
+
+
+def test_input_of_no_accepted_kind_compiles_nothing():
+    """The compiled call is closed to what it was not made for: lists of numbers, integer
+    arrays and wrong shapes go the Python way without a new compilation."""
+    from solvers import _team_calls as calls
+
+    qp = team_qp(0.0)
+    net = NetworkTeam(qp.ms)
+    net.solve(*data(qp))
+    before = len(calls.solve_given.overloads)
+    J, v, lo, hi = data(qp)
+    net.solve([a.tolist() for a in J], v, lo, hi)
+    net.solve(J, v, [b.astype(np.int64) for b in lo], hi)
+    with pytest.raises(ValueError, match="has 2 entries"):
+        net.solve(J[:2], v, lo, hi)
+    assert len(calls.solve_given.overloads) == before
