@@ -55,3 +55,21 @@ def test_profile_shares_equal_a_comparison_per_tau(seed: int) -> None:
     taus = np.concatenate([np.logspace(0, 1, 30), [2.0]])  # a tau equal to a ratio
     want = np.array([(pd.Series(ratios) <= tau).mean() for tau in taus])
     np.testing.assert_array_equal(plots._share_within(ratios, taus), want)
+
+
+def test_a_report_that_would_not_fit_is_refused_with_its_estimate(tmp_path, monkeypatch) -> None:
+    from test_report import _test_rows, _write_results
+
+    from bench.analysis import report
+
+    _write_results(tmp_path, _test_rows())
+    rows = len(_test_rows())
+    need = rows * results.REPORT_ROW_BYTES
+    with pytest.raises(ValueError, match=f"at least {rows} rows: a report of them needs about"):
+        results.load_results(tmp_path / "results.csv", memory_bytes=need - 1)
+    assert len(results.load_results(tmp_path / "results.csv", memory_bytes=need)) == rows
+    monkeypatch.setattr(report, "available_bytes", lambda: need - 1)  # what write_report asks
+    with pytest.raises(ValueError, match="more than the .* GB available"):
+        report.write_report(tmp_path)
+    assert not (tmp_path / "report.md").exists()
+    assert results.available_bytes() > 0

@@ -35,6 +35,7 @@ from bench.analysis.plots import (
 )
 from bench.analysis.results import (
     RESIDUALS,
+    available_bytes,
     find_results_csv,
     incomplete_warnings,
     load_meta,
@@ -327,14 +328,15 @@ def write_report(results_dir: str | Path = "results") -> Path:
     with the verdict.
 
     Raises:
-        ValueError: no results CSV, or one without the expected columns (named).
+        ValueError: no results CSV, one without the expected columns (named), or one with
+            more rows than a report of them fits in the memory this machine has free.
     """
     csv_path = find_results_csv(results_dir)
     for name in ("report.md", "report.html"):  # never written through a link to elsewhere
         if (csv_path.parent / name).is_symlink():
             raise ValueError(f"{csv_path.parent / name} is a symlink; the report is written "
                              "only to a plain file (remove the link).")
-    df = load_results(csv_path, REPORT_COLUMNS)
+    df = load_results(csv_path, REPORT_COLUMNS, available_bytes())
     if df.empty:
         raise ValueError(f"{csv_path} has no result rows; run `dualnet-bench run` first.")
     meta = load_meta(csv_path)

@@ -59,14 +59,21 @@ CHUNK_ROWS = 100_000
 #: The columns every load reads: the key, and what success and the warnings are judged by.
 NEEDED = (*KEY, "runtime", "found", *RESIDUALS, "bound_violation", "status", "success",
           "feasible")
+#: Memory a report takes per row read, beyond what the process holds before it reads
+#: (measured by benchmarks/report_scale.py: about 440 bytes a row at 10^6 rows, 0.8 GB peak
+#: in all; charged here with a margin).
+REPORT_ROW_BYTES = 600
 
 
-def load_results(csv_path: str | Path, columns: Sequence[str] | None = None) -> pd.DataFrame:
+def load_results(csv_path: str | Path, columns: Sequence[str] | None = None,
+                 memory_bytes: float | None = None) -> pd.DataFrame:
     """Read a results CSV, refusing one that lacks any of COLUMNS (named in the error); text
     columns come back as categoricals.
 
     `columns` (None: all) reads only those and NEEDED (the file must hold every column all
-    the same; the others are neither read nor checked). Each key (problem, solver, preset,
+    the same; the others are neither read nor checked). With `memory_bytes`, reading stops
+    with a ValueError (and the estimate) once the rows read would take more than that in a
+    report (REPORT_ROW_BYTES each). Each key (problem, solver, preset,
     mode) counts once (the last row); success is recomputed from the row
     (`recompute_success`). What was wrong with the file -- duplicate keys, NaN runtimes, a
     success column that disagrees -- is listed in df.attrs["warnings"].
@@ -76,7 +83,7 @@ def load_results(csv_path: str | Path, columns: Sequence[str] | None = None) -> 
         raise ValueError(f"no results file at {path}; run `dualnet-bench run` first.")
     wanted = COLUMNS if columns is None else tuple(c for c in COLUMNS
                                                    if c in set(columns) | set(NEEDED))
-    df = _read_chunked(path, wanted)
+    df = _read_chunked(path, wanted, memory_bytes)
     warnings = []
     dup = df.duplicated(list(KEY), keep="last")
     if dup.any():
@@ -98,10 +105,11 @@ def load_results(csv_path: str | Path, columns: Sequence[str] | None = None) -> 
     return df
 
 
-def _read_chunked(path: Path, wanted: Sequence[str]) -> pd.DataFrame:
+def _read_chunked(path: Path, wanted: Sequence[str], memory_bytes: float | None = None
+                  ) -> pd.DataFrame:
     """The `wanted` columns of the CSV, read CHUNK_ROWS rows at a time, each chunk checked
-    (`_check_cells`) and typed (`_typed`) as it comes; a truncated or damaged gzip copy is one
-    ValueError."""
+    (`_check_cells`), typed (`_typed`) and its cost checked (`_check_fits`) as it comes; a
+    truncated or damaged gzip copy is one ValueError."""
     import zlib
 
     chunks = []
@@ -110,7 +118,9 @@ def _read_chunked(path: Path, wanted: Sequence[str]) -> pd.DataFrame:
         dtypes = {c: t for c, t in SCHEMA.read_dtypes.items() if c in wanted}
         with pd.read_csv(path, dtype=dtypes, chunksize=CHUNK_ROWS,
                          usecols=lambda c: c in wanted) as reader:
-            chunks.extend(_typed(path, chunk, wanted) for chunk in reader)
+            for chunk in reader:
+                chunks.append(_typed(path, chunk, wanted))
+                _check_fits(path, sum(len(c) for c in chunks), memory_bytes)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path} is not a readable CSV ({exc}).") from None
     except (EOFError, zlib.error, OSError) as exc:  # gzip: cut short, or not gzip at all
@@ -121,6 +131,27 @@ def _read_chunked(path: Path, wanted: Sequence[str]) -> pd.DataFrame:
     if not chunks:
         raise ValueError(f"{path} is not a readable CSV (no rows).")
     return _concat(chunks)
+
+
+def _check_fits(path: Path, rows: int, memory_bytes: float | None) -> None:
+    need = rows * REPORT_ROW_BYTES
+    if memory_bytes is not None and need > memory_bytes:
+        raise ValueError(f"{path} holds at least {rows} rows: a report of them needs about "
+                         f"{need / 2**30:.2g} GB ({REPORT_ROW_BYTES} bytes a row, estimated), "
+                         f"more than the {memory_bytes / 2**30:.2g} GB available; report a "
+                         "smaller run, or on a machine with more free memory.")
+
+
+def available_bytes() -> float:
+    """The memory this machine has free (MemAvailable); infinite where /proc does not say."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    return math.inf
 
 
 def _check_header(path: Path, header: pd.Index) -> None:
