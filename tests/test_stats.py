@@ -58,6 +58,17 @@ def test_resample_counts_sum_to_the_units_and_are_cached_read_only() -> None:
         batches[0][0, 0] = 3
 
 
+def test_counts_pushed_out_of_the_cache_are_drawn_again_the_same(monkeypatch) -> None:
+    monkeypatch.setattr(stats, "_COUNTS", {})
+    monkeypatch.setattr(stats, "COUNTS_CACHE_BYTES", 60 * 500 * 8)  # one batch of 50 units
+    first = stats.resample_counts(50, resamples=500, seed=0)
+    stats.resample_counts(40, resamples=500, seed=0)  # pushes the 50 out
+    assert list(stats._COUNTS) == [(40, 500, 0)]
+    again = stats.resample_counts(50, resamples=500, seed=0)
+    assert again is not first
+    np.testing.assert_array_equal(again[0], first[0])
+
+
 def test_fewer_than_two_units_give_no_interval() -> None:
     dist = stats.distribution(lambda c: c.sum(axis=-1)[None], 1)
     assert dist.shape == (1, stats.RESAMPLES) and np.isnan(dist).all()

@@ -27,8 +27,9 @@ import pandas as pd
 from scipy import sparse
 from scipy import stats as scipy_stats
 
-__all__ = ["BLOCK", "Design", "MIN_CLUSTERS", "Sample", "cluster_interval", "design",
-           "distribution", "interval", "rank_claims", "trajectory", "weighted"]
+__all__ = ["BATCH", "BLOCK", "Design", "MIN_CLUSTERS", "Sample", "cluster_interval", "design",
+           "distribution", "interval", "rank_claims", "resample_counts", "trajectory",
+           "weighted"]
 
 #: Fewest sets a group needs for the bootstrap to resample sets (else blocks within sets).
 MIN_CLUSTERS = 4
@@ -224,15 +225,23 @@ class _Cumulative:
 BATCH = 500
 
 
-@functools.lru_cache(maxsize=4)
+#: Bytes of resample counts kept between groups (the most recently used sizes first).
+COUNTS_CACHE_BYTES = 256 * 2**20
+_COUNTS: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = {}
+
+
 def resample_counts(n_units: int, resamples: int = RESAMPLES, seed: int = SEED
                     ) -> tuple[np.ndarray, ...]:
     """The unit multiplicities of every resample, in batches of BATCH (each (rows, n_units),
     whole numbers as float64, read-only): the draws scipy.stats.bootstrap makes of the ids
     0..n_units-1 with `rng=np.random.default_rng(seed)` and `batch=BATCH` (one
     `integers(0, n_units, (rows, n_units))` per batch), counted with one bincount rather than
-    an ids x ids comparison.
-    Cached: every group of the same size is resampled on the same draws."""
+    an ids x ids comparison. Kept (up to COUNTS_CACHE_BYTES): every group of the same size is
+    resampled on the same draws."""
+    key = (n_units, resamples, seed)
+    if key in _COUNTS:
+        _COUNTS[key] = _COUNTS.pop(key)  # most recent last
+        return _COUNTS[key]
     rng = np.random.default_rng(seed)
     batches = []
     for start in range(0, resamples, BATCH):
@@ -243,7 +252,11 @@ def resample_counts(n_units: int, resamples: int = RESAMPLES, seed: int = SEED
         counts = counts.astype(float)  # exact: small integers, the type the statistics use
         counts.flags.writeable = False
         batches.append(counts)
-    return tuple(batches)
+    _COUNTS[key] = tuple(batches)
+    while sum(b.nbytes for v in _COUNTS.values() for b in v) > COUNTS_CACHE_BYTES \
+            and len(_COUNTS) > 1:
+        _COUNTS.pop(next(iter(_COUNTS)))
+    return _COUNTS[key]
 
 
 def distribution(stat: Callable[[np.ndarray], np.ndarray], n_units: int,
