@@ -44,9 +44,12 @@ def fakes(monkeypatch, doubles):
 
 
 def cfg(**kw) -> GridConfig:
-    """A tiny grid, repeats not calibrated (target_time_s = 0: exactly `repeats` calls)."""
+    """A tiny grid, repeats not calibrated (target_time_s = 0: exactly `repeats` calls; no
+    warm-up counts as a long solve, however busy the machine: a preempted 10 ms would make it
+    one call)."""
     base = dict(scenarios=("random",), ks=(1,), ms=(3,), solvers=("t-minnorm", "null"),
-                presets=("mid",), modes=("cold", "warm"), count=3, repeats=2, target_time_s=0.0)
+                presets=("mid",), modes=("cold", "warm"), count=3, repeats=2, target_time_s=0.0,
+                long_solve_s=plan.MAX_TIME_S)
     return GridConfig(**{**base, **kw})
 
 
