@@ -298,12 +298,6 @@ RAW = {"daqp": RawDAQP, "osqp": RawOSQP, "proxsuite resume": lambda: RawProxQP(T
        "proxsuite extrapolated": lambda: RawProxQP(False), "clarabel": RawClarabel}
 
 
-
-
-RAW = {"daqp": RawDAQP, "osqp": RawOSQP, "proxsuite resume": lambda: RawProxQP(True),
-       "proxsuite extrapolated": lambda: RawProxQP(False), "clarabel": RawClarabel}
-
-
 def thin(tol: float = TOL) -> list[Contender]:
     """The thin API's whole calls, the network's and DAQP's, and the network's on buffers."""
     return [Thin("dualnet thin (whole call)", NetworkTeam, tol=tol),
