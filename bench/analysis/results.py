@@ -60,9 +60,9 @@ CHUNK_ROWS = 100_000
 NEEDED = (*KEY, "runtime", "found", *RESIDUALS, "bound_violation", "status", "success",
           "feasible")
 #: Memory a report takes per row read, beyond what the process holds before it reads
-#: (measured by benchmarks/report_scale.py: about 440 bytes a row at 10^6 rows, 0.8 GB peak
-#: in all; charged here with a margin).
-REPORT_ROW_BYTES = 600
+#: (measured by benchmarks/report_scale.py: 0.4 GB peak at 4 x 10^4 rows, 0.8-1.0 GB at 10^6,
+#: 450-600 bytes a row; charged here with a margin).
+REPORT_ROW_BYTES = 800
 
 
 def load_results(csv_path: str | Path, columns: Sequence[str] | None = None,

@@ -226,7 +226,7 @@ BATCH = 500
 
 
 #: Bytes of resample counts kept between groups (the most recently used sizes first).
-COUNTS_CACHE_BYTES = 256 * 2**20
+COUNTS_CACHE_BYTES = 128 * 2**20
 _COUNTS: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = {}
 
 
