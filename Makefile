@@ -34,7 +34,7 @@ docs-write: $(STAMP)  # refresh the generated copies in README.md and docs/
 	$(BIN)/python docs/verify.py --write
 
 lint: $(STAMP)
-	$(BIN)/ruff check bench solvers tests
+	$(BIN)/ruff check bench solvers tests benchmarks docs
 
 clean:
 	rm -rf $(VENV)

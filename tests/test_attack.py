@@ -81,7 +81,8 @@ def test_force_replaces_and_keeps_the_old_rows_aside(tmp_path, capsys, monkeypat
         raise ValueError("each m must be an integer from 4 to 64, got 2.")
 
     monkeypatch.setattr(sets, "build_set", broken)
-    one_line_error(*cli_call(["run", *TINY_GRID, "--force", "--out", str(tmp_path)], capsys), bar=True)
+    one_line_error(*cli_call(["run", *TINY_GRID, "--force", "--out", str(tmp_path)], capsys),
+                   bar=True)
     assert (tmp_path / "results.csv.bak").read_bytes() == before  # the old rows survive
 
 
@@ -89,8 +90,8 @@ def test_toml_period_overflow_is_refused_before_the_csv_is_touched(tmp_path, cap
     before = finished(tmp_path, capsys)
     toml = tmp_path / "grid.toml"
     toml.write_text("period_s = 1e308\n")
-    code, err = cli_call(["run", *TINY_GRID, "--config", str(toml), "--out", str(tmp_path), "--force"],
-                     capsys)
+    code, err = cli_call(["run", *TINY_GRID, "--config", str(toml), "--out", str(tmp_path),
+                          "--force"], capsys)
     assert "period_s" in one_line_error(code, err)
     assert (tmp_path / store.CSV_NAME).read_bytes() == before
 
@@ -150,7 +151,8 @@ def test_resume_refuses_a_csv_without_its_meta(tmp_path, capsys, meta, words):
     before = finished(tmp_path, capsys)
     path = tmp_path / store.META_NAME
     path.unlink() if meta is None else path.write_text(meta)
-    line = one_line_error(*cli_call(["run", *TINY_GRID, "--resume", "--out", str(tmp_path)], capsys))
+    argv = ["run", *TINY_GRID, "--resume", "--out", str(tmp_path)]
+    line = one_line_error(*cli_call(argv, capsys))
     assert words in line
     assert (tmp_path / store.CSV_NAME).read_bytes() == before
     assert not (tmp_path / "results.csv.lock").exists()
@@ -180,7 +182,8 @@ def test_resume_parses_the_csv_strictly(tmp_path, capsys, damage, words):
     path = tmp_path / store.CSV_NAME
     path.write_text(damage(path.read_text()))
     before = path.read_bytes()
-    line = one_line_error(*cli_call(["run", *TINY_GRID, "--resume", "--out", str(tmp_path)], capsys))
+    argv = ["run", *TINY_GRID, "--resume", "--out", str(tmp_path)]
+    line = one_line_error(*cli_call(argv, capsys))
     assert words in line and str(path) in line
     assert path.read_bytes() == before
 
@@ -279,7 +282,8 @@ def _toml(tmp_path: Path, text: str) -> str:
 ])
 def test_out_of_range_numbers_and_wrong_kinds_are_one_line(tmp_path, capsys, extra, words):
     args = [_toml(tmp_path, a[len("{toml}"):]) if a.startswith("{toml}") else a for a in extra]
-    line = one_line_error(*cli_call(["run", *TINY_GRID, *args, "--out", str(tmp_path / "o")], capsys))
+    argv = ["run", *TINY_GRID, *args, "--out", str(tmp_path / "o")]
+    line = one_line_error(*cli_call(argv, capsys))
     assert words in line
     assert not (tmp_path / "o" / store.CSV_NAME).exists()
 

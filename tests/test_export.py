@@ -1,4 +1,5 @@
-"""bench.problems.export: qpsolvers Problem files that load back equal, and a qpbenchmark test-set module."""
+"""bench.problems.export: qpsolvers Problem files that load back equal, and a qpbenchmark
+test-set module."""
 
 from __future__ import annotations
 

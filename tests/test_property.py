@@ -1,7 +1,7 @@
 """Property: on random QPs (5), feasible or not, every available solver either
 returns an answer that satisfies the KKT conditions (6) at its preset, checked from x by
-bench.measure.metrics, or reports a failure (found False); never an uncaught exception, never a claimed
-solution of an infeasible QP (judged by the exact reference)."""
+bench.measure.metrics, or reports a failure (found False); never an uncaught exception, never a
+claimed solution of an infeasible QP (judged by the exact reference)."""
 
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from bench.analysis import plots, results
-from bench.measure import metrics
+from bench.measure import memory, metrics
 
 
 def _frame(**columns) -> pd.DataFrame:
@@ -72,4 +72,4 @@ def test_a_report_that_would_not_fit_is_refused_with_its_estimate(tmp_path, monk
     with pytest.raises(ValueError, match="more than the .* GB available"):
         report.write_report(tmp_path)
     assert not (tmp_path / "report.md").exists()
-    assert results.available_bytes() > 0
+    assert memory.available_bytes() > 0

@@ -35,7 +35,6 @@ from bench.analysis.plots import (
 )
 from bench.analysis.results import (
     RESIDUALS,
-    available_bytes,
     find_results_csv,
     incomplete_warnings,
     load_meta,
@@ -44,6 +43,7 @@ from bench.analysis.results import (
 )
 from bench.analysis.tables import fmt, markdown_table
 from bench.measure import metrics
+from bench.measure.memory import available_bytes
 from solvers.base import PRESETS
 
 __all__ = ["load_results", "performance_profile", "sgm_table", "timing_table", "write_report"]

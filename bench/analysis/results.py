@@ -142,18 +142,6 @@ def _check_fits(path: Path, rows: int, memory_bytes: float | None) -> None:
                          "smaller run, or on a machine with more free memory.")
 
 
-def available_bytes() -> float:
-    """The memory this machine has free (MemAvailable); infinite where /proc does not say."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024.0
-    except OSError:
-        pass
-    return math.inf
-
-
 def _check_header(path: Path, header: pd.Index) -> None:
     missing = [c for c in COLUMNS if c not in header and c not in LATER]
     if missing:

@@ -70,7 +70,8 @@ def period_ms(text: str) -> float:
 
 
 def joints(text: str) -> int | tuple[int, ...]:
-    """argparse type: joints per arm, `6`, or `4_6_7` for a mixed team (bench.scenarios.registry)."""
+    """argparse type: joints per arm, `6`, or `4_6_7` for a mixed team
+    (bench.scenarios.registry)."""
     from bench.names import parse_m
 
     try:

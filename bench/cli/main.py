@@ -35,8 +35,8 @@ def add_problems(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("problems", help="generate problem sets of QP (5) and print summaries",
                        description="Print a summary of the QPs a scenario produces along its "
                        "trajectory. By default the benchmark's sets: the paper's speed with eta "
-                       "tightened so bounds are active (bench.problems.generator.benchmark_set); with "
-                       "--eta or --speed-scale, the scenario as given, sampled from t = 0.")
+                       "tightened so bounds are active (bench.problems.generator.benchmark_set); "
+                       "with --eta or --speed-scale, the scenario as given, sampled from t = 0.")
     p.add_argument("--scenario", choices=scenario_names(),
                    help="default: every scenario but the hard ones; a scenario with a "
                    "certified span (singular) gives the set `run` uses")
@@ -56,8 +56,8 @@ def add_problems(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--save", metavar="PATH", help="write the (single) set to PATH (.npz)")
     p.add_argument("--save-agreement", metavar="PATH",
-                   help="rebuild the agreement set (bench.problems.agreement.build: the same bytes each "
-                   "time) to PATH")
+                   help="rebuild the agreement set (bench.problems.agreement.build: the same "
+                   "bytes each time) to PATH")
     add_urdf_flags(p)
     p.set_defaults(func=_cmd_problems)
 

@@ -206,8 +206,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def add_check(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("check", help="every solver at every preset, cold and warm, judged at "
-                       "the preset's tolerance (recomputed KKT residuals, x against the committed exact "
-                       "solutions, bench/data/agreement.npz); exit 1 on disagreement")
+                       "the preset's tolerance (recomputed KKT residuals, x against the committed "
+                       "exact solutions, bench/data/agreement.npz); exit 1 on disagreement")
     p.add_argument("--solvers", type=str_list, help="comma-separated solver names (default: all)")
     p.add_argument("--preset", choices=[*PRESETS, "all"], default="all",
                    help="the preset(s) to judge at (default: all)")

@@ -11,10 +11,26 @@ The solve measured here is an extra, untimed one: reading /proc is no part of an
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from pathlib import Path
 
 PROC = Path("/proc/self")
+
+
+def available_bytes() -> float:
+    """This machine's available memory (MemAvailable), total memory where /proc is missing."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except OSError:
+        pass
+    try:
+        return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return float("inf")
 
 
 def _status_bytes(field: str, proc: Path) -> float:

@@ -81,8 +81,8 @@ def problem_set(scenario, period_s: float = 0.01, count: int = 100, seed: int = 
     """The QPs (5) along the scenario's trajectory at t_j = j stride period_s, j < count.
 
     Args:
-        scenario: a Scenario, or a name for `bench.scenarios.registry.make_scenario` (with `seed` and
-            `scenario_kw`, e.g. k, m, speed_scale, eta).
+        scenario: a Scenario, or a name for `bench.scenarios.registry.make_scenario` (with
+            `seed` and `scenario_kw`, e.g. k, m, speed_scale, eta).
         period_s: control period; the arms move theta += period_s * theta_dot* every period.
         count: number of items.
         stride: keep every stride-th sample (to span a long task with few items while the arms

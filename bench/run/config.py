@@ -59,8 +59,8 @@ class GridConfig:
     """What a run measures. `solvers=None`: every available solver but the exact reference.
     `ks`/`ms` set the sweeps of the scenarios that take any team (see `sets`).
 
-    Repeats are calibrated per problem (`bench.measure.timing.timed_solve`): at least `repeats` timed
-    calls, more until they add up to `target_time_s` of measured time, at most `max_repeats`
+    Repeats are calibrated per problem (`bench.measure.timing.timed_solve`): at least `repeats`
+    timed calls, more until they add up to `target_time_s` of measured time, at most `max_repeats`
     calls or `max_repeat_wall_s` of wall time; a solver whose warm-up takes over
     `long_solve_s` is timed once per problem.
     """

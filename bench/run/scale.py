@@ -12,10 +12,10 @@ grid stays within minutes; the sparse and per-module solvers run at every k.
 
 from __future__ import annotations
 
-import os
 from dataclasses import replace
 
 import solvers
+from bench.measure.memory import available_bytes
 from bench.run.config import GridConfig, conditioning_config
 
 SCALE_KS = (1, 4, 16, 64, 256, 1024)
@@ -43,21 +43,6 @@ def dense_bytes(k: int, m: int, n: int = 3) -> float:
 def dense_flops(k: int, m: int, n: int = 3) -> float:
     """Flops of one dense factorisation of the KKT matrix of QP (5): (N + k n)^3 / 3."""
     return float((k * m + k * n) ** 3 / 3.0)
-
-
-def available_bytes() -> float:
-    """This machine's available memory (MemAvailable), total memory where /proc is missing."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024.0
-    except OSError:
-        pass
-    try:
-        return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return float("inf")
 
 
 def dense_fits(k: int, m: int, n: int = 3, memory: float | None = None) -> bool:
