@@ -12,7 +12,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from test_hostile import GRID, main, one_line
+from conftest import TINY_GRID, cli_call
+from test_hostile import one_line
 
 from bench.run import executor
 
@@ -85,14 +86,14 @@ SERVERS = {"a closed port": (closed_port, "no Dask scheduler answers"),
            "a scheduler without workers": (lambda: scheduler(0), "has no worker after 1 s")}
 
 
-@pytest.mark.parametrize("command", [["run", *GRID], ["reproduce", "--quick"]],
+@pytest.mark.parametrize("command", [["run", *TINY_GRID], ["reproduce", "--quick"]],
                          ids=["run", "reproduce"])
 @pytest.mark.parametrize("server", list(SERVERS))
 def test_a_scheduler_that_cannot_serve_is_one_line(tmp_path, capsys, server, command):
     start, words = SERVERS[server]
     out = tmp_path / "out"
     with start() as address:
-        code, err = main([*command, "--scheduler", address, "--connect-timeout-s", "1",
+        code, err = cli_call([*command, "--scheduler", address, "--connect-timeout-s", "1",
                           "--out", str(out)], capsys)
     assert words in one_line(code, err, command[0])
     assert not out.exists()
@@ -111,14 +112,14 @@ def test_a_scheduler_with_a_worker_is_accepted():
 def test_a_malformed_scheduler_address_is_refused_without_traffic(tmp_path, capsys, address,
                                                                   words, monkeypatch):
     monkeypatch.setattr(socket, "create_connection", None)  # any traffic would crash
-    for command in (["run", *GRID], ["reproduce", "--quick"]):
-        code, err = main([*command, "--scheduler", address, "--out", str(tmp_path / "o")],
+    for command in (["run", *TINY_GRID], ["reproduce", "--quick"]):
+        code, err = cli_call([*command, "--scheduler", address, "--out", str(tmp_path / "o")],
                          capsys)
         assert words in one_line(code, err, command[0])
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("command", [["run", *GRID], ["reproduce", "--quick"]],
+@pytest.mark.parametrize("command", [["run", *TINY_GRID], ["reproduce", "--quick"]],
                          ids=["run", "reproduce"])
 @pytest.mark.parametrize("given, expected", [([], executor.CONNECT_TIMEOUT_S),
                                              (["--connect-timeout-s", "7.5"], 7.5)])
@@ -132,7 +133,7 @@ def test_the_connect_timeout_reaches_the_client(tmp_path, capsys, monkeypatch, c
         raise ValueError("stopped by the test.")
 
     monkeypatch.setattr(executor, "scheduler_identity", refuse)
-    code, err = main([*command, "--scheduler", "tcp://127.0.0.1:1", *given, "--out",
+    code, err = cli_call([*command, "--scheduler", "tcp://127.0.0.1:1", *given, "--out",
                       str(tmp_path / "o")], capsys)
     assert "stopped by the test" in one_line(code, err, command[0])
     assert seen == [expected]
@@ -143,14 +144,14 @@ def test_workers_are_bounded_per_core(tmp_path, capsys):
     assert executor.check_workers(bound) == bound  # near miss: the bound itself is allowed
     with pytest.raises(ValueError, match="per core"):
         executor.check_workers(bound + 1)
-    for command in (["run", *GRID, "--workers"], ["reproduce", "--quick", "--workers"]):
-        code, err = main([*command, "100000", "--out", str(tmp_path / "o")], capsys)
+    for command in (["run", *TINY_GRID, "--workers"], ["reproduce", "--quick", "--workers"]):
+        code, err = cli_call([*command, "100000", "--out", str(tmp_path / "o")], capsys)
         assert "per core" in one_line(code, err, command[0])
     assert not (tmp_path / "o").exists()
 
 
 def test_reproduce_urdf_refuses_a_scheduler(tmp_path, capsys):
-    code, err = main(["reproduce", "--quick", "--urdf", "arm.urdf", "--frame", "tool",
+    code, err = cli_call(["reproduce", "--quick", "--urdf", "arm.urdf", "--frame", "tool",
                       "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")], capsys)
     assert "leave out --scheduler" in one_line(code, err, "reproduce")
 
