@@ -446,3 +446,20 @@ def test_an_undeclared_backend_is_reported_not_gated(small, monkeypatch, capsys)
         assert main(["check", "--solvers", name, "--preset", "high", "--no-warm"]) == 1
     finally:
         solvers.unregister(name)
+
+
+def test_untimed_work_is_judged_in_cpu_time_and_waiting_in_wall_time():
+    """On a busy machine preemption stalls an honest call's wall clock by milliseconds outside
+    its timed region (measured: 4.1 ms against a 0.4 ms runtime beside two spinning
+    processes): not work. Work moved out of the clock shows in CPU time, a sleep in wall time;
+    each limit has its near miss."""
+    from bench.measure.timing import UNTIMED_FLOOR_S, UNTIMED_WALL_FLOOR_S, outside_the_clock
+
+    assert outside_the_clock(4e-4, 5e-5, 4.1e-3) == ""  # the busy machine's honest call
+    assert outside_the_clock(1e-5, 2e-3, 2.1e-3)  # a solve in prepare: CPU
+    assert outside_the_clock(1e-5, 1e-4, 5e-2)  # a 50 ms sleep in convert: wall
+    assert outside_the_clock(1e-5, 0.99 * UNTIMED_FLOOR_S, 0.99 * UNTIMED_WALL_FLOOR_S) == ""
+    assert outside_the_clock(1e-5, 1.01 * UNTIMED_FLOOR_S, 1e-3)
+    assert outside_the_clock(1e-5, 1e-5, 1.01 * UNTIMED_WALL_FLOOR_S)
+    assert outside_the_clock(1e-3, 9e-3, 9e-3) == ""  # within 10x a slow timed region
+    assert outside_the_clock(1e-3, 1.1e-2, 1.1e-2)

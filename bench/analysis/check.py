@@ -35,7 +35,7 @@ from threadpoolctl import threadpool_limits
 
 import solvers
 from bench.measure import distance, metrics
-from bench.measure.timing import checked, own_clock, prime, timed_checked
+from bench.measure.timing import checked, outside_the_clock, own_clock, prime, timed_checked
 from solvers.base import PRESETS, Result, get_preset
 
 MODES = ("cold", "warm")
@@ -98,13 +98,6 @@ DUALS_OFF = {
                        "(x agrees; with recovered duals the KKT residuals are ~1e-16)",
 }
 
-#: Work outside the clock: a solver's median untimed part of a call (its wall time minus the
-#: timed region) may exceed its median timed region by this factor, or this floor (s), not
-#: both. The floor covers the template's own Python around a microsecond kernel, on a busy
-#: machine; a solve moved into `prepare` or a sleep in `convert` exceeds both.
-UNTIMED_RATIO, UNTIMED_FLOOR_S = 10.0, 1e-3
-
-
 @dataclass(frozen=True)
 class Agreement:
     """One solver on one committed problem at one preset and mode: does its answer pass?
@@ -112,7 +105,8 @@ class Agreement:
     `kkt` is the largest recomputed residual (eq. 6; NaN on an infeasible item), `tol` the
     preset's eps_abs, `duals` whose duals the residuals used ("solver" or "recovered");
     `gated` False for a backend the project does not declare (reported, never failing).
-    `runtime` and `untimed` (the call's wall time outside the timed region), s.
+    `runtime`, `untimed` (the call's wall time outside the timed region) and `untimed_cpu`
+    (the calling thread's CPU time outside it, at least), s.
     """
 
     solver: str
@@ -132,6 +126,7 @@ class Agreement:
     gated: bool = True
     runtime: float = math.nan
     untimed: float = math.nan
+    untimed_cpu: float = math.nan
 
 
 class Pristine:
@@ -183,19 +178,20 @@ def is_gated(name: str, known: frozenset[str] | None = None) -> bool:
 
 # --- one judgement -------------------------------------------------------------------------
 def solve_checked(solver: solvers.Solver, qp, warm: Result | None = None
-                  ) -> tuple[Result, float]:
-    """One solve, its wall time, the Result passed through the harness's checks (an exception,
-    a non-Result, bad fields or a runtime outside (0, call time] is a failure Result)."""
-    t0 = time.perf_counter()
+                  ) -> tuple[Result, float, float]:
+    """One solve, its wall time and the calling thread's CPU time, the Result passed through the
+    harness's checks (an exception, a non-Result, bad fields or a runtime outside (0, call
+    time] is a failure Result)."""
+    c0, t0 = time.thread_time(), time.perf_counter()
     try:
         result = solver.solve(qp, warm)
     except Exception as exc:
         result = Result.failure("error", f"{type(exc).__name__}: {exc}")
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.thread_time() - c0
     if not isinstance(result, Result):
         return Result.failure("error", f"solve returned a {type(result).__name__}, "
-                              "not a Result"), elapsed
-    return timed_checked(checked(result), elapsed, own_clock(solver)), elapsed
+                              "not a Result"), elapsed, cpu
+    return timed_checked(checked(result), elapsed, own_clock(solver)), elapsed, cpu
 
 
 def _infeasible(name: str, item, result: Result, tol: float) -> tuple[bool, str]:
@@ -284,29 +280,29 @@ def agreement(name: str, item, preset: str = "high", mode: str = "cold",
                          math.nan, "error", reason, math.inf, get_preset(preset).eps_abs,
                          preset=preset, mode=mode)
     warm = prime(solver, pristine.history()) if mode == "warm" else None
-    result, elapsed = solve_checked(solver, pristine.qp(), warm)
+    result, elapsed, cpu = solve_checked(solver, pristine.qp(), warm)
     row = judge(name, item, pristine.qp(), result, preset, mode)
-    return replace(row, untimed=elapsed - row.runtime if math.isfinite(row.runtime) else
-                   math.nan)
+    timed = math.isfinite(row.runtime)  # the thread's CPU in the timed region <= its wall time
+    return replace(row, untimed=elapsed - row.runtime if timed else math.nan,
+                   untimed_cpu=max(cpu - row.runtime, 0.0) if timed else math.nan)
 
 
 def untimed_work(rows: Sequence[Agreement]) -> Agreement | None:
-    """A failing row when a solver's median untimed part of a call (its wall time outside the
-    timed region: `prepare`, `convert`) exceeds max(UNTIMED_RATIO x its median runtime,
-    UNTIMED_FLOOR_S): work moved out of the clock. None when it does not."""
-    spent = [(r.runtime, r.untimed) for r in rows
+    """A failing row when a solver's median untimed part of a call (outside the timed region:
+    `prepare`, `convert`), in CPU or in wall time, is more than `outside_the_clock` allows
+    beside its median runtime: work or waiting moved out of the clock. None when it is not."""
+    spent = [(r.runtime, r.untimed_cpu, r.untimed) for r in rows
              if math.isfinite(r.runtime) and math.isfinite(r.untimed)]
     if not spent:
         return None
-    run, out = (float(np.median(v)) for v in zip(*spent, strict=True))
-    if out <= max(UNTIMED_RATIO * run, UNTIMED_FLOOR_S):
+    run, cpu, out = (float(np.median(v)) for v in zip(*spent, strict=True))
+    reason = outside_the_clock(run, cpu, out)
+    if not reason:
         return None
     r = rows[0]
-    reason = (f"median untimed part of a call {out:.3g} s against a timed region of {run:.3g} s "
-              f"(allowed max({UNTIMED_RATIO:g}x, {UNTIMED_FLOOR_S:g} s)): work outside the clock")
     return Agreement(r.solver, "(timing)", False, False, True, math.nan, math.nan, "error",
                      reason, preset=r.preset, mode=r.mode, gated=r.gated, runtime=run,
-                     untimed=out)
+                     untimed=out, untimed_cpu=cpu)
 
 
 def check_solver(name: str, pset, presets: Sequence[str] = tuple(PRESETS),

@@ -315,3 +315,24 @@ def harness_overhead(qps: Sequence[CoopQP], repeats: int = 20) -> dict[str, floa
     for qp in qps:
         walls += timed_solve(NullSolver(), qp, (), repeats).call_time
     return {"median_s": float(np.median(walls)), "p95_s": float(np.percentile(walls, 95))}
+
+
+#: Work outside the clock: a solver's median untimed part of a call may exceed its median timed
+#: region by this factor, or a floor, not both: the untimed CPU time of the calling thread
+#: (work: a solve moved into `prepare`) 1 ms, the untimed wall time (waiting: a sleep in
+#: `convert`) 25 ms. CPU time, not wall time, for work: a busy machine's preemption stalls
+#: the wall clock by milliseconds per call, inside or outside the clock alike.
+UNTIMED_RATIO, UNTIMED_FLOOR_S, UNTIMED_WALL_FLOOR_S = 10.0, 1e-3, 25e-3
+
+
+def outside_the_clock(runtime: float, cpu: float, wall: float) -> str:
+    """Why a solver's (median) untimed part of a call, `cpu` seconds of the calling thread's
+    CPU time and `wall` seconds of wall time, is work or waiting moved out of its `runtime`
+    timed region; "" when it is within max(UNTIMED_RATIO x runtime, each floor)."""
+    allowed = UNTIMED_RATIO * runtime
+    if cpu <= max(allowed, UNTIMED_FLOOR_S) and wall <= max(allowed, UNTIMED_WALL_FLOOR_S):
+        return ""
+    return (f"median untimed part of a call {cpu:.3g} s of CPU, {wall:.3g} s of wall time, "
+            f"against a timed region of {runtime:.3g} s (allowed max({UNTIMED_RATIO:g}x, "
+            f"{UNTIMED_FLOOR_S:g} s of CPU, {UNTIMED_WALL_FLOOR_S:g} s of wall time)): work "
+            "outside the clock")
