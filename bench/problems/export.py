@@ -7,9 +7,8 @@ y, z_box; NaN where infeasible) and `expected_status.json` ("optimal" or "infeas
 problem). qpbenchmark 2.x has no notion of an infeasible problem: the module extends its success
 rule so that there finding no solution succeeds (its results keep no status) and a claimed one
 fails; and it keeps only the settings a `--settings` run names, which its report needs.
-Beside them, the same QPs as one Parquet file in the layout of
-qpbenchmark's `ParquetTestSet` (as ik_qpbenchmark ships its IK problems) with its module
-`<module>_parquet.py`.
+Beside them, the same QPs as one Parquet file in the layout of qpbenchmark's `ParquetTestSet`
+(as ik_qpbenchmark ships its IK problems) with its module `<module>_parquet.py`.
 """
 
 from __future__ import annotations
@@ -177,8 +176,7 @@ def export_problem_set(
     meta: Mapping[str, Any] | None = None,
     time_limit_s: float = 10.0,
 ) -> Export:
-    """Write `problem_set` (a `bench.problems.sets.ProblemSet`, or any of its items) for
-    qpbenchmark.
+    """Write `problem_set` (a `bench.problems.sets.ProblemSet` or its items) for qpbenchmark.
 
     Args:
         problem_set: items with .name, .qp (CoopQP, eq. 5), .solution, .y, .z_box.
