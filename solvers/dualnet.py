@@ -62,6 +62,7 @@ state (the team's x is its output). The ODE network stops by a terminal event.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -263,6 +264,8 @@ class DualNet(Solver):
         if not isinstance(self.latency, bool):
             raise ValueError(f"dualnet option latency must be True or False, got "
                              f"{self.latency!r}.")
+        self._extrapolate = self.warm_mode == "extrapolate"
+        self._call = None  # the compiled team kernel's entry (`_entry`), on first use
         self._teams: dict[tuple, NetworkTeam] = {}
 
     def _time_limit_changed(self) -> None:
@@ -281,8 +284,7 @@ class DualNet(Solver):
         """The shape's workspace (None: not made yet, `run` makes it) with the start state
         written in: lambda_k (cold: 0) and, to extrapolate, lambda_{k-1}; the compiled kernel;
         the team's padded arrays (`CoopQP.team`)."""
-        t = qp.team
-        key = (t.J.shape, t.ms.data.tobytes())  # cheaper than qp.shape at large k
+        key = qp.team.shape
         net = self._teams.get(key)
         if net is not None:
             self._write_start(net, start)
@@ -292,7 +294,7 @@ class DualNet(Solver):
         """lambda_k (cold: 0) and, to extrapolate, lambda_{k-1} into the workspace, checked as
         `WarmStart` checks them (finite, k n entries), in one compiled call."""
         y, y_prev = start.given()[1::3]
-        net.start_from(y, y_prev, self.warm_mode == "extrapolate")
+        net.start_from(y, y_prev, self._extrapolate)
 
     def run(self, job: tuple) -> NetworkTeam:
         """Timed: the workspace's set-up on a new shape (as a peer's construction is timed),
@@ -309,18 +311,62 @@ class DualNet(Solver):
         """Untimed, right after `run` (no call in between): one copy of the answer block; x,
         y, z_box and the modules' extras as views of it. time_eps and latency: the slowest
         module's (network time, measured wall time)."""
+        out, head = self._read(net)
+        return Outcome(STATUS_NAMES[int(head[team.STATUS])], *self._parts(net, out, head))
+
+    def _read(self, net: NetworkTeam) -> tuple[np.ndarray, list[float]]:
+        """One copy of the answer block, and its header as Python floats."""
         out = net.B[:net.end].copy()
+        return out, out[:team.HEAD].tolist()
+
+    def _parts(self, net: NetworkTeam, out: np.ndarray, head: list[float]) -> tuple:
+        """(x, y, z_box, iterations, solve_time, extras) of an answer block `out`."""
         y, x, z, its, codes, times, teps = net.at[:7]
-        head = out[:team.HEAD].tolist()
-        status, k, time_eps = int(head[team.STATUS]), net.k, head[team.TIME_EPS]
-        names = ["optimal"] * k if status == kernels.OPTIMAL else \
-            [STATUS_NAMES[c] for c in out[codes:codes + k].astype(np.int64).tolist()]
-        extras = {"time_eps": time_eps, "time_s": time_eps * self.eps,
-                  "module_times": out[times:times + k], "latency": head[team.LATENCY],
-                  "module_iterations": out[its:its + k].astype(np.int64),
-                  "module_time_eps": out[teps:teps + k], "module_status": names}
-        return Outcome(STATUS_NAMES[status], out[x:z], out[y:x], out[z:its],
-                       int(head[team.ITERATIONS]), head[team.SOLVE_TIME], extras)
+        k = net.k
+        done = int(head[team.STATUS]) == kernels.OPTIMAL  # every module converged
+        extras = self._module_extras(out[its:its + k].astype(np.int64), None if done else
+                                     out[codes:codes + k].astype(np.int64),
+                                     out[times:times + k], out[teps:teps + k],
+                                     head[team.TIME_EPS], head[team.LATENCY])
+        return (out[x:z], out[y:x], out[z:its], int(head[team.ITERATIONS]),
+                head[team.SOLVE_TIME], extras)
+
+    def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
+        """`Solver.solve`'s protocol on a short path once the team's shape has its workspace
+        (the call a controller's loop makes: the template's own cost was 5-9x the kernel's at
+        k <= 2): untimed, the start state written from `warm` (its y and the y before, checked
+        in the compiled call as `WarmStart` checks them); timed, the one compiled team call;
+        untimed, one copy of the answer block. A first shape, a failure, an answer that is
+        not "optimal" with a finite x: the template's own path, whose rules decide them."""
+        t0 = time.perf_counter()
+        try:
+            t = qp.team
+            net = self._teams.get(t.shape)
+            if net is None:
+                return super().solve(qp, warm)
+            before = None if warm is None else warm.previous
+            net.start_from(None if warm is None else warm.y,
+                           None if before is None else before[1], self._extrapolate)
+            call = self._call or _entry(type(self).kernel, qp)
+            self._call = call
+        except Exception:
+            return super().solve(qp, warm)  # names the failure as a Result
+        t1 = time.perf_counter()
+        try:
+            call(t.J, t.lower, t.upper, t.targets, net.B, net.W)
+        except Exception as exc:  # a backend failure is a result, never a crash of the run
+            return Result.failure("error", f"{type(exc).__name__}: {exc}",
+                                  runtime=time.perf_counter() - t1, prepare_time=t1 - t0)
+        t2 = time.perf_counter()
+        out, head = self._read(net)
+        x, y, z, iterations, solve_time, extras = self._parts(net, out, head)
+        if int(head[team.STATUS]) != kernels.OPTIMAL or not math.isfinite(sum(x.tolist())):
+            start = WarmStart.of(warm, qp)
+            outcome = Outcome(STATUS_NAMES[int(head[team.STATUS])], x, y, z, iterations,
+                              solve_time, extras)
+            return self.finish(qp, outcome, t2 - t1, t1 - t0, start)
+        return Result(x, True, "optimal", y, z, iterations, t2 - t1, solve_time, t1 - t0,
+                      extras, None if warm is None else (warm.x, warm.y, warm.z_box))
 
     def finish(self, qp: CoopQP, out: Outcome, runtime: float, prepare_time: float,
                start: WarmStart) -> Result:
@@ -371,6 +417,10 @@ class DualNetParallel(DualNet):
     def prepare(self, qp: CoopQP, start: WarmStart) -> tuple:
         numba.set_num_threads(self.threads)  # per calling thread: set before every call
         return super().prepare(qp, start)
+
+    def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
+        numba.set_num_threads(self.threads)
+        return super().solve(qp, warm)
 
 
 class DualNetRK4(DualNet):

@@ -172,7 +172,7 @@ class FamilyNet(Solver):
     def prepare(self, qp: CoopQP, start: WarmStart) -> tuple:
         """The shape's workspace (None: made, timed, in `run`) and the start to write in."""
         t = qp.team
-        key = (t.J.shape, t.ms.data.tobytes())
+        key = t.shape
         space = self._spaces.get(key)
         if space is not None:
             self._write_start(space, start)

@@ -41,6 +41,7 @@ class DualNetNumpy(DualNet):
     realtime: ClassVar[bool] = False
     _CHUNK: ClassVar[int] = kernels.CERT_EVERY * 32  # ~10 ms of numpy steps
     convert = Solver.convert  # run returns the Outcome itself
+    solve = Solver.solve  # the template's path through this class's own prepare and run
 
     def prepare(self, qp: CoopQP, start: WarmStart) -> tuple:
         lam = np.zeros(qp.k * qp.n) if start.y is None else start.y.copy()

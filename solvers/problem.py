@@ -304,7 +304,8 @@ class TeamArrays:
 
     J (k, n, m_max), lower and upper (k, m_max), targets (k, n), ms (k,) int64; a padded joint
     has J = 0 and bounds [0, 0], so its output is 0 and it adds nothing to J_i theta_dot_i.
-    All read-only and C-contiguous.
+    All read-only and C-contiguous. `shape`: (J's shape, the bytes of ms), the team's shape
+    as a dictionary key (cheaper than `CoopQP.shape` at large k).
     """
 
     J: np.ndarray
@@ -312,6 +313,7 @@ class TeamArrays:
     upper: np.ndarray
     targets: np.ndarray
     ms: np.ndarray
+    shape: tuple
 
     @classmethod
     def of(cls, qp: CoopQP) -> TeamArrays:
@@ -320,8 +322,9 @@ class TeamArrays:
         lo, hi = np.zeros((qp.k, width)), np.zeros((qp.k, width))
         for i, (Ji, a, b) in enumerate(zip(qp.jacobians, qp.lower, qp.upper, strict=True)):
             J[i, :, :Ji.shape[1]], lo[i, :a.size], hi[i, :b.size] = Ji, a, b
-        return cls(frozen(J), frozen(lo), frozen(hi), frozen(qp.targets),
-                   frozen(np.asarray(qp.ms), dtype=np.int64))
+        ms = frozen(np.asarray(qp.ms), dtype=np.int64)
+        return cls(frozen(J), frozen(lo), frozen(hi), frozen(qp.targets), ms,
+                   (J.shape, ms.data.tobytes()))
 
 
 @functools.lru_cache(maxsize=64)

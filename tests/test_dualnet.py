@@ -245,6 +245,44 @@ def test_fast_path_matches_solver():
     assert again.iterations == 0
 
 
+def _same_result(a: Result, b: Result) -> None:
+    assert (a.status, a.found, a.iterations) == (b.status, b.found, b.iterations)
+    for part in ("x", "y", "z_box"):
+        np.testing.assert_array_equal(getattr(a, part), getattr(b, part))
+    assert a.extras.keys() == b.extras.keys()
+    for key, value in a.extras.items():
+        if key not in ("module_times", "latency"):  # measured wall times
+            np.testing.assert_array_equal(value, b.extras[key], err_msg=key)
+    assert (a.previous is None) == (b.previous is None)
+    for mine, theirs in zip(a.previous or (), b.previous or (), strict=True):
+        np.testing.assert_array_equal(mine, theirs)
+    assert a.runtime > 0 and a.prepare_time >= 0
+
+
+@pytest.mark.parametrize("cls", (DualNet, DualNetParallel, DualNetRK4))
+def test_the_short_path_is_the_template_exactly(cls):
+    """DualNet.solve's short path (a shape with its workspace) answers as Solver.solve does:
+    along a warm sequence, from a warm start of the wrong size, and on the answers that are not
+    "optimal" (infeasible, max_iter), which it hands to the template's rules."""
+    from solvers.base import Solver
+
+    short, template = cls("high"), cls("high")
+    wrong = Result(x=None, found=False, status="error", y=np.ones(7))
+    infeasible = random_qp(0, eta=0.05, speed=2.0)
+    warm_a = warm_b = None
+    for i, qp in enumerate(drifting_sequence()):
+        a, b = short.solve(qp, warm_a), Solver.solve(template, qp, warm_b)
+        _same_result(a, b)
+        warm_a, warm_b = (a, b) if i != 2 else (wrong, wrong)
+    _same_result(short.solve(infeasible), Solver.solve(template, infeasible))
+    assert short.solve(infeasible).extras["reason"].startswith("v_d is out of reach")
+    budget, budget_t = cls("high", max_iter=2), cls("high", max_iter=2)
+    qp = random_qp(3)
+    for _ in range(2):  # the second solve takes the short path
+        _same_result(budget.solve(qp), Solver.solve(budget_t, qp))
+    assert budget.solve(qp).status == "max_iter"
+
+
 def test_a_new_shapes_workspace_is_set_up_inside_the_timed_run():
     """Cold mode times every peer's construction: the network's workspace is made in `run`."""
     from solvers.base import COLD
