@@ -17,7 +17,10 @@ wrapper's `prepare`). Without it the raw call runs in a loop that leaves the bac
 and data hot in the caches and branch predictors, which no controller sees: after a few
 microseconds of any other Python, the same `daqp.Model` update + solve takes 2-3 us more at
 k = 1 (`--between none` measures that tight loop). Warm: each timed solve follows an untimed
-solve of the QP one period earlier, which both sides start from.
+solve of the QP one period earlier, which both sides start from. Each side reads its answers
+untimed: the wrapper in its `convert`, a raw call where its wrapper's timed region is the
+same call (the qpsolvers paths) with that same read-out (`Raw.read`), so that only the timed
+call differs.
 
 Goal per wrapper: its timed region within max(2 us, 10%) of the raw call, judged on the ratio:
 the median of the paired ratios timed/raw with a 95% bootstrap interval over the problems (each
@@ -148,6 +151,7 @@ def _cell(solver, raw, problems, warm: bool, repeats: int,
                     if warm:
                         raw.ready(False)
                         raw.call(raw.load(before), False)
+                        raw.read()
                         raw.keep()
                     gap()
                     data = raw.load(now)
@@ -155,6 +159,7 @@ def _cell(solver, raw, problems, warm: bool, repeats: int,
                     t0 = time.perf_counter()
                     raw.call(data, warm)
                     times["raw"][i, rep] = time.perf_counter() - t0
+                    raw.read()
                 else:
                     start = solver.solve(before) if warm else None
                     gap()

@@ -11,6 +11,7 @@ that use it (the others warn, which costs time).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -36,6 +37,10 @@ class Raw:
     def ready(self, warm: bool) -> None:
         """Untimed, right before each call: a start state the backend takes outside its
         update + solve (default: none)."""
+
+    def read(self) -> None:
+        """Untimed, after every call: read the answer as the wrapper reads its own (default:
+        nothing; see `RawQpsolvers.read`)."""
 
 
 class Holding(Raw):
@@ -268,12 +273,26 @@ class RawBatch(Raw):
 
 
 class RawQpsolvers(Holding):
-    """qpsolvers.solve_problem on the wrapper's prepared Problem; warm: the last x."""
+    """qpsolvers.solve_problem on the wrapper's prepared Problem; warm: the last x.
+
+    Here the wrapper's timed region is this very call, so the two sides differ only in the
+    untimed work around it; `read` makes that the same: each answer is read out with the
+    wrapper's own `convert`, inside the warnings recorder its `prepare` enters. Without it the
+    untimed read-out, on the wrapper's side alone, slows its next call at k = 1 warm by 5-10%
+    (qpsolvers:piqp, timed/raw 1.05-1.11 in repeated runs; 1.00-1.01 with the raw side reading
+    alike): the read-out's after-effect on the caches, not work inside the clock.
+    """
     def __init__(self, solver, qp: CoopQP) -> None:
         import qpsolvers
 
         self.solver, self.solve = solver, qpsolvers.solve_problem
         self.last = None
+
+    def read(self) -> None:
+        recorder = warnings.catch_warnings(record=True)
+        caught = recorder.__enter__()
+        warnings.simplefilter("always")
+        self.solver.convert((self.last, recorder, caught))
 
     def load(self, qp):
         return self.solver.problem(qp)
