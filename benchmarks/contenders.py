@@ -8,6 +8,8 @@ compiled kernel alone, its thin controller API (`solvers.team_api`) and its full
 
 from __future__ import annotations
 
+import functools
+
 import clarabel
 import daqp
 import numpy as np
@@ -298,8 +300,17 @@ RAW = {"daqp": RawDAQP, "osqp": RawOSQP, "proxsuite resume": lambda: RawProxQP(T
        "proxsuite extrapolated": lambda: RawProxQP(False), "clarabel": RawClarabel}
 
 
-def thin(tol: float = TOL) -> list[Contender]:
-    """The thin API's whole calls, the network's and DAQP's, and the network's on buffers."""
-    return [Thin("dualnet thin (whole call)", NetworkTeam, tol=tol),
-            Thin("dualnet thin (on buffers)", NetworkTeam, buffers=True, tol=tol),
-            Thin("daqp thin (whole call)", DaqpTeam, tol=tol)]
+#: The name of the network's thin whole call started cold from the least-norm dual.
+LEAST_NORM = "dualnet thin (whole, least-norm)"
+
+
+def thin(tol: float = TOL, cold: bool = False) -> list[Contender]:
+    """The thin API's whole calls, the network's and DAQP's, and the network's on buffers;
+    `cold`: also the network's whole call with cold_start="least-norm"."""
+    out = [Thin("dualnet thin (whole call)", NetworkTeam, tol=tol),
+           Thin("dualnet thin (on buffers)", NetworkTeam, buffers=True, tol=tol),
+           Thin("daqp thin (whole call)", DaqpTeam, tol=tol)]
+    if cold:
+        out.append(Thin(LEAST_NORM, functools.partial(NetworkTeam, cold_start="least-norm"),
+                        tol=tol))
+    return out

@@ -16,7 +16,9 @@ for ratios). The contenders are in benchmarks/contenders.py:
   warm start;
 - the thin controller API (`solvers.team_api`): the whole call a controller makes, its data
   copied in from per-arm arrays, checked, solved (NetworkTeam, DaqpTeam), and the network's on
-  data already in its buffers (as the raw calls get theirs);
+  data already in its buffers (as the raw calls get theirs); in cold cases also the network's
+  whole call with cold_start="least-norm" (each module from the dual of the least-norm answer,
+  as DAQP starts cold from its equalities; the default starts from lambda = 0);
 - full path against full path: `solvers.make(name, preset).solve(qp, warm)`.
 
 Cases: (a) the 5.1 square (both Puma 560 as one team, k = 2) at T_s = 1 ms, warm, along the
@@ -50,6 +52,7 @@ import solvers  # noqa: E402
 from bench.scenarios.registry import paper_transport, random_team  # noqa: E402
 from bench.world.robots import puma560  # noqa: E402
 from benchmarks.contenders import (  # noqa: E402
+    LEAST_NORM,
     RAW,
     TOL,
     Contender,
@@ -161,10 +164,11 @@ def race(qps: list[CoopQP], contenders: list[Contender], rounds: int, warm: bool
     return {name: np.array(ts) for name, ts in times.items()}
 
 
-def contenders() -> list[Contender]:
-    """The kernel, the raw calls, the thin API, and the full paths of dualnet and the natives."""
+def contenders(cold: bool = False) -> list[Contender]:
+    """The kernel, the raw calls, the thin API, and the full paths of dualnet and the natives
+    (`cold`: the thin API's least-norm cold start too)."""
     out: list[Contender] = [Kernel("dualnet kernel")]
-    out += [make() for make in RAW.values()] + thin()
+    out += [make() for make in RAW.values()] + thin(cold=cold)
     names = ["dualnet"] + [n for n in NATIVE if n in solvers.available()]
     return out + [Path_(f"{n} solve", n) for n in names]
 
@@ -198,6 +202,10 @@ def report(title: str, times: dict, contenders: list[Contender],
         stat = interval(times["daqp.Model raw"], times["dualnet thin (whole call)"])
         goal(whole[0], stat, whole[1], True, "daqp.Model raw / dualnet thin (whole call, per-arm "
              f"copy-in) {x_ratio(stat)}", f"{whole[1]:g} x")
+        if LEAST_NORM in times:
+            stat = interval(times["daqp.Model raw"], times[LEAST_NORM])
+            goal(whole[0] + ", least-norm cold start", stat, whole[1], True,
+                 f"daqp.Model raw / {LEAST_NORM} {x_ratio(stat)}", f"{whole[1]:g} x")
     print("  dualnet full path / dualnet kernel: "
           f"{x_ratio(interval(net, times['dualnet kernel']))}; dualnet full path in all "
           f"{np.median(net) * 1e6:.2f} us")
@@ -206,7 +214,7 @@ def report(title: str, times: dict, contenders: list[Contender],
 def case(title: str, qps: list[CoopQP], rounds: int, warm: bool,
          whole: tuple[str, float] | None = None) -> dict:
     """One case's race and report; `whole`: the name and bound of its thin whole-call goal."""
-    cs = contenders()
+    cs = contenders(cold=not warm)
     times = race(qps, cs, rounds, warm)
     report(title, times, cs, whole)
     return times

@@ -85,6 +85,39 @@ def default_step(J, rk4):
     return 2.0 / (big + max(small, MU_FLOOR * big))
 
 
+#: The least-norm cold start is taken only where J J^T is at least this well conditioned (its
+#: smallest over its largest eigenvalue); near a singular J its lambda would be huge.
+LEAST_NORM_COND = 1e-8
+
+
+@njit(cache=True)
+def least_norm_start(J, v, lam):
+    """Cold start lam = -(J J^T)^{-1} v_d: the dual of the least-norm output theta_dot = J^+ v_d,
+    so the network's fixed point itself whenever no bound is active at the optimum (the start
+    that DAQP and ProxQP take cold: the QP with its equalities alone). Where J J^T is singular
+    or nearly (`LEAST_NORM_COND`) lam is left as it is. True when the start was taken."""
+    n = J.shape[0]
+    big, small = _eig_extremes(J)
+    if not small > LEAST_NORM_COND * big:
+        return False
+    if n != 3:
+        G = np.empty((n, n))
+        for a in range(n):
+            for b in range(a, n):
+                G[a, b] = G[b, a] = _gram(J, a, b)
+        lam[:] = -np.linalg.solve(G, np.ascontiguousarray(v))
+        return True
+    g00, g11, g22 = _gram(J, 0, 0), _gram(J, 1, 1), _gram(J, 2, 2)
+    g01, g02, g12 = _gram(J, 0, 1), _gram(J, 0, 2), _gram(J, 1, 2)
+    c00, c01, c02 = g11 * g22 - g12 * g12, g02 * g12 - g01 * g22, g01 * g12 - g02 * g11
+    c11, c12, c22 = g00 * g22 - g02 * g02, g01 * g02 - g00 * g12, g00 * g11 - g01 * g01
+    det = g00 * c00 + g01 * c01 + g02 * c02  # the adjugate of the symmetric Gram matrix
+    lam[0] = -(c00 * v[0] + c01 * v[1] + c02 * v[2]) / det
+    lam[1] = -(c01 * v[0] + c11 * v[1] + c12 * v[2]) / det
+    lam[2] = -(c02 * v[0] + c12 * v[1] + c22 * v[2]) / det
+    return True
+
+
 @njit(cache=True, inline="always")
 def _joint3(J, lo, hi, j, l0, l1, l2, theta):
     """theta_j = g_j(-J[:, j]^T lambda) for n = 3; returns it."""

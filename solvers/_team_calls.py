@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from solvers._team_kernels import (
+    COLD,
     PREDICT,
     STATUS,
     check_inputs,
@@ -84,6 +85,7 @@ def begin(J, B, W, periods):
     elif periods == 1:
         B[prev0:prev0 + k * n] = B[y0:y0 + k * n]
     B[PREDICT] = 1.0 if periods >= 2 else 0.0
+    B[COLD] = 1.0 if periods == 0 else 0.0
 
 
 @njit(cache=True)
@@ -191,9 +193,10 @@ def write_start(B, y, y_prev, predict, y0, prev0, size):
     and the prediction on where y_prev has them too (else off). True: y was taken."""
     if not _finite(y, size):
         B[y0:y0 + size] = 0.0
-        B[PREDICT] = 0.0
+        B[PREDICT], B[COLD] = 0.0, 1.0
         return False
     B[y0:y0 + size] = y
+    B[COLD] = 0.0
     use = predict and _finite(y_prev, size)
     if use:
         B[prev0:prev0 + size] = y_prev

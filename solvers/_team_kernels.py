@@ -45,6 +45,7 @@ from solvers._dualnet_kernels import (
     euler,
     euler_extrapolated,
     extrapolate,
+    least_norm_start,
     rk4,
 )
 
@@ -70,6 +71,9 @@ CHUNK = CERT_EVERY * 2048
 # header of B: inputs, then the team's outputs
 TOL, GAP_TOL, STEP, MAX_ITER_SLOT, BUDGET, PREDICT, LIMIT, MEASURE, RK4 = range(9)
 STATUS, ITERATIONS, TIME_EPS, LATENCY, SOLVE_TIME = range(9, 14)
+#: COLD: set by the start writers when the start is lambda = 0; LEAST_NORM: the option that
+#: then starts each module from `least_norm_start` instead.
+COLD, LEAST_NORM = 14, 15
 HEAD = 16
 
 # clock_gettime(clockid, struct timespec *) from the C library, linked by name (so the compiled
@@ -151,6 +155,8 @@ def run_module(J, v, lo, hi, lam, prev, theta, B, deadline, ts):
     chunk = CHUNK if deadline < math.inf else max_iter
     tol, gap_tol = B[TOL], B[GAP_TOL]
     first = min(chunk, max_iter)
+    if B[COLD] != 0.0 and B[LEAST_NORM] != 0.0:
+        least_norm_start(J, v, lam)
     if B[PREDICT] != 0.0 and not rk:  # guard and Euler fused (n = 3: one field evaluation less)
         done, code, _ = euler_extrapolated(J, v, lo, hi, lam, prev, theta, tol, gap_tol, alpha,
                                            first)

@@ -83,10 +83,10 @@ from solvers.base import (
     check_options,
 )
 from solvers.problem import CoopQP, g
-from solvers.team_api import NetworkTeam, compiled
+from solvers.team_api import COLD_STARTS, NetworkTeam, compiled
 
-__all__ = ["DualNet", "DualNetParallel", "DualNetRK4",
-           "ModuleRun", "default_step", "euler_numpy", "extrapolate_numpy", "g", "module_field",
+__all__ = ["DualNet", "DualNetParallel", "DualNetRK4", "ModuleRun", "default_step",
+           "euler_numpy", "extrapolate_numpy", "g", "least_norm_numpy", "module_field",
            "solve_arrays"]
 
 #: Status of each kernel code, and of the team's code.
@@ -137,6 +137,17 @@ def extrapolate_numpy(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarr
     if taken:
         lam[:] = guess
     return bool(taken)
+
+
+def least_norm_numpy(J: np.ndarray, v: np.ndarray, lam: np.ndarray) -> bool:
+    """Readable twin of `kernels.least_norm_start`: lam <- -(J J^T)^{-1} v_d, the dual of the
+    least-norm output J^+ v_d, unless J J^T is (nearly) singular. True: the start was taken."""
+    G = J @ J.T
+    w = np.linalg.eigvalsh(G)
+    if not max(w[0], 0.0) > kernels.LEAST_NORM_COND * w[-1]:
+        return False
+    lam[:] = -np.linalg.solve(G, v)
+    return True
 
 
 def euler_numpy(J: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, lam: np.ndarray,
@@ -226,7 +237,10 @@ class DualNet(Solver):
     tol (overrides the preset's eps_abs: each module stops when |J_i theta_dot_i - v_i|_inf
     <= tol and |lambda_i^T (J_i theta_dot_i - v_i)| <= tol / k, see the module docstring),
     warm_mode ("extrapolate", the default: start from the guarded prediction 2 lambda_k -
-    lambda_{k-1}; "previous": from lambda_k), latency (True: measure each module's wall time).
+    lambda_{k-1}; "previous": from lambda_k), latency (True: measure each module's wall time),
+    cold_start ("zero", the default: a cold solve from lambda = 0, the network from rest;
+    "least-norm": each module from -(J_i J_i^T)^{-1} v_i, the dual of the least-norm answer,
+    which is the optimum when no bound is active: the start DAQP and ProxQP take cold).
 
     Set-up is timed as the peers' is: the first solve of a team shape builds its workspace
     (`solvers.team_api.NetworkTeam`: buffers, header, ~10 us) inside `run`, as DAQP builds its
@@ -241,7 +255,7 @@ class DualNet(Solver):
     distributions: ClassVar[tuple[str, ...]] = ("numba", "numpy")
     kernel: ClassVar[CPUDispatcher] = team.team
     _OPTIONS: ClassVar[tuple[str, ...]] = ("eps", "step", "max_iter", "budget_time_eps", "tol",
-                                           "warm_mode", "latency")
+                                           "warm_mode", "latency", "cold_start")
     _WARM_MODES: ClassVar[tuple[str, ...]] = ("extrapolate", "previous")
 
     def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:
@@ -264,6 +278,8 @@ class DualNet(Solver):
         if not isinstance(self.latency, bool):
             raise ValueError(f"dualnet option latency must be True or False, got "
                              f"{self.latency!r}.")
+        self.cold_start = check_choice("dualnet option", "cold_start",
+                                       opts.pop("cold_start", "zero"), COLD_STARTS)
         self._extrapolate = self.warm_mode == "extrapolate"
         self._call = None  # the compiled team kernel's entry (`_entry`), on first use
         self._teams: dict[tuple, NetworkTeam] = {}
@@ -277,7 +293,7 @@ class DualNet(Solver):
         return NetworkTeam(qp.ms, qp.n, tol=self.tol, max_iter=self.max_iter,
                            budget_time_eps=self.budget_time_eps, step=self.step,
                            rk4=self.integrator == "rk4", latency=self.latency,
-                           time_limit_s=self.time_limit_s)
+                           time_limit_s=self.time_limit_s, cold_start=self.cold_start)
 
     # --- the protocol ------------------------------------------------------------------------
     def prepare(self, qp: CoopQP, start: WarmStart) -> tuple:

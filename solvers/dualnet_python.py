@@ -28,6 +28,7 @@ from solvers.dualnet import (
     euler_numpy,
     extrapolate_numpy,
     factory,
+    least_norm_numpy,
     module_field,
 )
 from solvers.problem import CoopQP
@@ -47,10 +48,10 @@ class DualNetNumpy(DualNet):
         lam = np.zeros(qp.k * qp.n) if start.y is None else start.y.copy()
         prev = None if start.y is None or start.y_prev is None or \
             self.warm_mode != "extrapolate" else start.y_prev.copy()
-        return qp, lam, prev
+        return qp, lam, prev, start.y is None and self.cold_start == "least-norm"
 
     def run(self, job: tuple) -> Outcome:
-        qp, lam, prev = job
+        qp, lam, prev, least_norm = job
         deadline = None if self.time_limit_s is None else time.perf_counter() + self.time_limit_s
         gap_tol, n = self.tol / qp.k, qp.n
         runs, times = [], []
@@ -58,6 +59,8 @@ class DualNetNumpy(DualNet):
                                                strict=True)):
             part = slice(i * n, (i + 1) * n)
             t = time.perf_counter()
+            if least_norm:
+                least_norm_numpy(J, v, lam[part])
             if prev is not None:
                 extrapolate_numpy(J, v, lo, hi, lam[part], prev[part])
             runs.append(self._run_module(J, v, lo, hi, lam[part], gap_tol, deadline))

@@ -47,10 +47,14 @@ from numba.core.registry import CPUDispatcher
 from solvers import _team_calls as calls
 from solvers import _team_kernels as team
 from solvers._dispatch import READ, compiled, given
+from solvers._options import check_choice
 
-__all__ = ["DaqpTeam", "NetworkTeam", "STATUS_NAMES", "TeamResult", "compiled"]
+__all__ = ["COLD_STARTS", "DaqpTeam", "NetworkTeam", "STATUS_NAMES", "TeamResult",
+           "compiled"]
 
 STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
+#: How a cold solve starts: lambda = 0 (the paper's network from rest), or the least-norm dual.
+COLD_STARTS = ("zero", "least-norm")
 _FAULTS = {team.BAD_J: "J_{i} has NaN or inf entries", team.BAD_V: "v for arm {i} has NaN or "
            "inf entries", team.BAD_BOUND: "the bounds of arm {i} have NaN or inf entries",
            team.CROSSED: "lower > upper for arm {i}"}
@@ -169,15 +173,18 @@ class NetworkTeam(TeamBuffers):
     |lambda_i^T r_i| <= tol / k, `solvers.dualnet`), max_iter (per module), budget_time_eps
     (network time per module, units of eps), step (alpha = h / eps; None: from |J_i|_2),
     rk4 (RK4 instead of Euler), latency (measure each module's wall time), time_limit_s,
-    threads (None: the serial kernel; an integer: the prange kernel on that many threads).
+    threads (None: the serial kernel; an integer: the prange kernel on that many threads),
+    cold_start (a cold solve's start: "zero", lambda = 0, or "least-norm", each module from
+    -(J_i J_i^T)^{-1} v_i, `solvers._dualnet_kernels.least_norm_start`).
     """
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  max_iter: int = 200_000, budget_time_eps: float | None = None,
                  step: float | None = None, rk4: bool = False, latency: bool = False,
                  time_limit_s: float | None = None, threads: int | None = None,
-                 check: bool = True) -> None:
+                 check: bool = True, cold_start: str = "zero") -> None:
         super().__init__(ms, n)
+        check_choice("NetworkTeam", "cold_start", cold_start, COLD_STARTS)
         self.B, self.W, at = team.workspace(self.ms, self.n)
         y, x, z, its, codes, times, teps, self.end, prev, _, _ = at
         self._lam, self._x, self._mu = self.B[y:x], self.B[x:z], self.B[z:its]
@@ -188,6 +195,7 @@ class NetworkTeam(TeamBuffers):
         B[team.STEP], B[team.MAX_ITER_SLOT] = step or 0.0, max_iter
         B[team.BUDGET], B[team.RK4] = budget_time_eps or 0.0, float(rk4)
         B[team.MEASURE] = float(latency)
+        B[team.LEAST_NORM] = float(cold_start == "least-norm")
         self.limit(time_limit_s)
         self.kernel = team.team if threads is None else team.team_parallel
         self._given = calls.solve_given if threads is None else calls.solve_given_parallel

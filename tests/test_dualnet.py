@@ -617,3 +617,62 @@ def test_fresh_solvers_share_the_compiled_team_call():
     for _ in range(3):
         DualNet("mid").solve(qp)
     assert dualnet._ENTRIES == before and id(DualNet.kernel) in before
+
+
+# --- the least-norm cold start -------------------------------------------------------------
+LEAST_NORM_CLASSES = (DualNet, DualNetParallel, DualNetNumpy, DualNetRK4)
+
+
+@pytest.mark.parametrize("cls", LEAST_NORM_CLASSES)
+def test_least_norm_cold_start_is_the_optimum_when_no_bound_is_active(cls):
+    for seed in range(3):
+        qp = random_qp(seed, k=3, ms=(6, 7, 8))  # eta = 10: no bound active
+        zero, least = cls("high").solve(qp), cls("high", cold_start="least-norm").solve(qp)
+        assert zero.found and least.found and zero.iterations > 0
+        assert least.iterations == 0
+        np.testing.assert_allclose(least.x, reference(qp).x, atol=1e-8)
+
+
+@pytest.mark.parametrize("cls", LEAST_NORM_CLASSES)
+def test_least_norm_cold_start_reaches_the_same_optimum_with_active_bounds(cls):
+    for qp, ref in active_qps(3):
+        res = cls("high", cold_start="least-norm").solve(qp)
+        assert res.found
+        np.testing.assert_allclose(res.x, ref.x, atol=1e-6)
+
+
+def test_least_norm_start_twins_agree_and_refuse_a_nearly_singular_J():
+    from solvers.dualnet import least_norm_numpy
+
+    rng = np.random.default_rng(4)
+    for n, m in ((3, 7), (6, 7), (2, 5)):
+        J, v = rng.standard_normal((n, m)), rng.standard_normal(n)
+        compiled, numpy = np.zeros(n), np.zeros(n)
+        assert kernels.least_norm_start(J, v, compiled) and least_norm_numpy(J, v, numpy)
+        np.testing.assert_allclose(compiled, numpy, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(-J.T @ compiled, np.linalg.pinv(J) @ v, atol=1e-10)
+    J = rng.standard_normal((3, 7))
+    J[2] = J[0] + 1e-4 * rng.standard_normal(7)  # smallest / largest eigenvalue of J J^T 6e-10
+    for start in (kernels.least_norm_start, least_norm_numpy):
+        lam = np.full(3, 7.0)
+        assert not start(J, np.ones(3), lam) and np.all(lam == 7.0)
+
+
+def test_least_norm_is_only_the_cold_start():
+    """From the same warm Result a solve is the same with either option, bit for bit; cold,
+    the least-norm start saves steps."""
+    seq = drifting_sequence()
+    zero, least = DualNet("high"), DualNet("high", cold_start="least-norm")
+    warm = None
+    for qp in seq:
+        a, b = zero.solve(qp, warm), least.solve(qp, warm)
+        if warm is not None:
+            assert a.iterations == b.iterations
+            np.testing.assert_array_equal(a.x, b.x)
+        warm = a
+    assert least.solve(seq[0]).iterations < zero.solve(seq[0]).iterations
+
+
+def test_bad_cold_start_is_a_clear_error():
+    with pytest.raises(ValueError, match="cold_start must be one of 'zero', 'least-norm'"):
+        DualNet("mid", cold_start="pinv")

@@ -242,3 +242,19 @@ def test_input_of_no_accepted_kind_compiles_nothing():
     with pytest.raises(ValueError, match="has 2 entries"):
         net.solve(J[:2], v, lo, hi)
     assert len(calls.solve_given.overloads) == before
+
+
+def test_least_norm_cold_start_through_the_thin_api():
+    rng = np.random.default_rng(5)
+    J = [rng.standard_normal((3, 7)) * 0.5 for _ in range(2)]
+    lo, hi, v = [np.full(7, -10.0)] * 2, [np.full(7, 10.0)] * 2, np.array([0.1, -0.2, 0.05])
+    zero, least = NetworkTeam((7, 7), tol=1e-9), NetworkTeam((7, 7), tol=1e-9,
+                                                              cold_start="least-norm")
+    x0 = zero.solve(J, v, lo, hi).copy()
+    assert zero.iterations > 0
+    for _ in range(2):  # the first solve, then again cold after reset()
+        np.testing.assert_allclose(least.solve(J, v, lo, hi), x0, atol=1e-8)
+        assert least.iterations == 0 and least.status == "optimal"
+        least.reset()
+    with pytest.raises(ValueError, match="NetworkTeam cold_start must be one of"):
+        NetworkTeam((7, 7), cold_start="lstsq")
