@@ -16,21 +16,17 @@ from scipy.integrate import solve_ivp
 
 from solvers import _dualnet_kernels as kernels
 from solvers import register
-from solvers.base import Outcome, Solver, Tolerance, WarmStart
-from solvers.dualnet import (
-    STATUS_NAMES,
-    DualNet,
-    ModuleRun,
+from solvers._dualnet_numpy import (
     _box_multipliers,
     _certifies_infeasible,
-    _positive,
     default_step,
     euler_numpy,
     extrapolate_numpy,
-    factory,
     least_norm_numpy,
     module_field,
 )
+from solvers.base import Outcome, Solver, Tolerance, WarmStart
+from solvers.dualnet import STATUS_NAMES, DualNet, ModuleRun, _positive, factory
 from solvers.problem import CoopQP
 
 
