@@ -301,7 +301,7 @@ def main() -> None:
                     help="where case (a) starts on the square (default: across a corner)")
     ap.add_argument("--repeats", type=int, default=20, help="passes over case (b)'s QPs")
     ap.add_argument("--team-periods", type=int, default=200, help="periods of case (c)")
-    ap.add_argument("--big-periods", type=int, default=8, help="periods of case (d)")
+    ap.add_argument("--big-periods", type=int, default=32, help="periods of case (d)")
     ap.add_argument("--scale", action="store_true", help="only the scale table")
     ap.add_argument("--ks", type=int, nargs="*", default=[1, 4, 16, 64, 256, 1024])
     ap.add_argument("--only", choices=("a", "b", "c", "d", "k2"), nargs="*",
