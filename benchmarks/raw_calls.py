@@ -226,22 +226,22 @@ class RawDualNet(Raw):
         from solvers.dualnet import _entry
 
         solver.solve(qp)  # makes the shape's workspace
-        t = qp.team
-        self.net = solver._teams[(t.J.shape, t.ms.data.tobytes())]
-        self.kernel, self.predict = _entry(solver.kernel, qp), team.PREDICT
+        self.net = solver._teams[qp.team.shape]
+        self.kernel, self.predict, self.cold = _entry(solver.kernel, qp), team.PREDICT, team.COLD
 
     def load(self, qp):
         t = qp.team
-        return t.J, t.lower, t.upper, t.targets
+        return t.J, t.lower, t.upper, t.targets, self.net.B, self.net.W
 
     def ready(self, warm):
         """Untimed, as the wrapper's `prepare` does: a cold start's lambda = 0 written in."""
         if not warm:
             self.net.lam[:] = 0.0
             self.net.B[self.predict] = 0.0
+            self.net.B[self.cold] = 1.0
 
     def call(self, data, warm):
-        self.kernel(*data, self.net.B, self.net.W)
+        self.kernel(*data)
 
 
 class RawBatch(Raw):
