@@ -130,26 +130,19 @@ def _joint3(J, lo, hi, j, l0, l1, l2, theta):
 def _field3_scalar(J, v, lo, hi, l0, l1, l2, theta):
     """`field` for n = 3 on a state in registers, one pass over the joints.
 
-    Two partial sums per row (even, odd joints) halve the chain of dependent additions; the
-    order differs from numpy's only by rounding.
+    One running sum per row, in joint order (the order differs from numpy's only by
+    rounding): this plain loop is ~4x faster than the same sums split over even and odd
+    joints (two partial sums per row, stride 2 and a tail), which numba's LLVM does not
+    turn into tight code (measured at m = 7: 21 against 84 ns a call).
     """
     m = J.shape[1]
-    a0 = b0 = c0 = a1 = b1 = c1 = 0.0
-    for j in range(0, m - 1, 2):
+    a = b = c = 0.0
+    for j in range(m):
         t = _joint3(J, lo, hi, j, l0, l1, l2, theta)
-        u = _joint3(J, lo, hi, j + 1, l0, l1, l2, theta)
-        a0 += J[0, j] * t
-        b0 += J[1, j] * t
-        c0 += J[2, j] * t
-        a1 += J[0, j + 1] * u
-        b1 += J[1, j + 1] * u
-        c1 += J[2, j + 1] * u
-    if m % 2:
-        t = _joint3(J, lo, hi, m - 1, l0, l1, l2, theta)
-        a0 += J[0, m - 1] * t
-        b0 += J[1, m - 1] * t
-        c0 += J[2, m - 1] * t
-    return (a0 + a1) - v[0], (b0 + b1) - v[1], (c0 + c1) - v[2]
+        a += J[0, j] * t
+        b += J[1, j] * t
+        c += J[2, j] * t
+    return a - v[0], b - v[1], c - v[2]
 
 
 @njit(cache=True)
