@@ -166,6 +166,18 @@ def test_known_failures_stay_honest(pset, monkeypatch) -> None:
     assert not wrong.ok and wrong.found
 
 
+def test_a_known_claim_that_agrees_is_stale_unless_at_the_line(pset, monkeypatch) -> None:
+    item = next(it for it in pset if it.solution is not None)
+    key = ("exact", item.name, "high")
+    monkeypatch.setitem(check.KNOWN_CLAIMS, key, "documented wrong claim")
+    stale = check.agreement("exact", item)
+    assert not stale.ok and "drop it" in stale.reason
+    monkeypatch.setattr(check, "AT_THE_LINE", frozenset({key}))
+    assert check.agreement("exact", item).ok
+    monkeypatch.setattr(check, "AT_THE_LINE", frozenset({("exact", item.name, "mid")}))
+    assert not check.agreement("exact", item).ok  # another preset's entry does not excuse it
+
+
 def test_a_solver_that_cannot_be_made_fails_loudly(pset) -> None:
     def broken(preset="high", **kw):
         raise TypeError("not ported")

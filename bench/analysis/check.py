@@ -65,8 +65,9 @@ KNOWN_FAILURES = {
         "envelope-pose6-k6-n6-0003", "envelope-k64-k64-n3-0005")},
     **{(f"dualnet{v}", "envelope-singular5-k5-n3-0004"): "eq. 14's max_iter is short of tol on "
        "an arm with sigma_n = 1e-2 sigma_1" for v in ("", "-parallel", "-rk4", "-numpy", "-ode")},
-    **{(net, "envelope-pose64-k64-n6-0006"): "eq. 14's max_iter is short of tol at high on "
-       "one of 64 n = 6 arms" for net in ("dualnet", "dualnet-parallel", "dualnet-rk4")},
+    **{(net, "envelope-pose64-k64-n6-0006"): "eq. 14's budget is short of tol at high on one "
+       "of 64 n = 6 arms (the ODE network's at mid too)" for net in (
+           "dualnet", "dualnet-parallel", "dualnet-rk4", "dualnet-numpy", "dualnet-ode")},
 }
 
 #: (solver, problem, preset) -> why a claimed solution misses there: reported, and excused
@@ -76,11 +77,14 @@ KNOWN_CLAIMS = {
         "OSQP 1.1 reports solved at eps 1e-9 on its scaled problem; unscaled KKT ~7e-7 on an "
         "arm with sigma_n = 1e-2 sigma_1",
     ("qpsolvers:scs", "envelope-singular5-k5-n3-0004", "high"):
-        "SCS 3.3 reports solved; KKT 1.02e-9 against 1e-9 on an arm with sigma_n = 1e-2 "
-        "sigma_1",
+        "SCS 3.3 reports solved; KKT 7.4e-10 to 1.02e-9 (by machine) against 1e-9 on an arm "
+        "with sigma_n = 1e-2 sigma_1",
     ("osqp", "envelope-pose64-k64-n6-0006", "high"):
         "OSQP 1.1 reports solved at eps 1e-9 on its scaled problem; unscaled KKT ~1.4e-8",
 }
+
+#: KNOWN_CLAIMS at the line, decided by a machine's floating point: excused, never stale.
+AT_THE_LINE = frozenset({("qpsolvers:scs", "envelope-singular5-k5-n3-0004", "high")})
 
 #: Solvers whose path reports no infeasibility (only found=False) on an infeasible QP: an
 #: honest miss there, reported, and a failure in the benchmark's success column.
@@ -254,7 +258,7 @@ def judge(name: str, item, judged_qp, result: Result, preset: str, mode: str = "
                              reason, kkt, duals=m.duals, **common)
     ok = reason == ""
     claim = KNOWN_CLAIMS.get((name, item.name, preset))
-    if claim and ok and mode == "cold":
+    if claim and ok and mode == "cold" and (name, item.name, preset) not in AT_THE_LINE:
         ok, reason = False, f"listed as a known wrong claim ({claim}) but agrees now: drop it"
     elif claim and result.found and not rejected(result):
         ok, reason = True, f"{claim}; here {reason}"
