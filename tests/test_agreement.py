@@ -109,8 +109,12 @@ def _solve_all(name: str, preset: str, problem_set):
 
 
 def _known_failure(name: str, problem: str, preset: str, res) -> bool:
-    """True (after checking the failure is reported honestly) for a listed backend failure."""
+    """True (after checking the failure is reported honestly) for a listed backend failure;
+    False for one that a machine decides (`check.AT_THE_LINE`) where it solves (then judged
+    as every answer is)."""
     if (name, problem, preset) not in KNOWN_FAILURES:
+        return False
+    if res.found and (name, problem) in check.AT_THE_LINE:
         return False
     assert not res.found and res.status != "optimal", f"{name} now solves {problem}: unlist it"
     return True

@@ -99,19 +99,22 @@ def _pose_items():
 ITEMS = _pose_items()
 
 
-#: Measured: HiGHS's QP solver stops with model status 'Solve error' on these n = 6 QPs (its
-#: own optimum misses J x = v by ~5e-5); strict, so a fixed HiGHS shows up here.
-HIGHS_MISS = pytest.mark.xfail(strict=True, reason="HiGHS 1.16 'Solve error' on pose QPs")
+#: Measured: HiGHS's QP solver stops with model status 'Solve error' on these n = 6 QPs on
+#: some machines (its own optimum misses J x = v by ~5e-5) and solves them on others (an AMD
+#: EPYC VM): there it may miss, honestly (found False), never claim a wrong answer.
+MAY_MISS = ("qpsolvers:highs",)
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=HIGHS_MISS) if n == "qpsolvers:highs"
-                                  else n for n in solvers.available() if n != "exact"])
+@pytest.mark.parametrize("name", [n for n in solvers.available() if n != "exact"])
 def test_every_solver_solves_pose_tasks_with_per_arm_targets(name):
     solver = solvers.make(name, "high")
     (qp1, ref1), (qp2, ref2), (bad, ref_bad) = ITEMS
     assert ref1.status == ref2.status == "optimal" and ref_bad.status == "infeasible"
     for qp, ref in ((qp1, ref1), (qp2, ref2)):
         res = solver.solve(qp)
+        if name in MAY_MISS and not res.found:
+            assert res.status != "optimal", f"{name}: not found yet 'optimal'"
+            continue
         assert res.found, f"{name}: {res.status} {res.extras.get('reason')}"
         assert np.max(np.abs(res.x - ref.x)) <= 1e-5
         assert np.max(qp.equality_residuals(res.x)) <= 1e-5

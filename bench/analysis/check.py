@@ -77,14 +77,14 @@ KNOWN_CLAIMS = {
         "OSQP 1.1 reports solved at eps 1e-9 on its scaled problem; unscaled KKT ~7e-7 on an "
         "arm with sigma_n = 1e-2 sigma_1",
     ("qpsolvers:scs", "envelope-singular5-k5-n3-0004", "high"):
-        "SCS 3.3 reports solved; KKT 7.4e-10 to 1.02e-9 (by machine) against 1e-9 on an arm "
-        "with sigma_n = 1e-2 sigma_1",
+        "SCS 3.3 reports solved; KKT 0.74-1.02e-9 (by machine) against 1e-9, sigma_n = 1e-2",
     ("osqp", "envelope-pose64-k64-n6-0006", "high"):
         "OSQP 1.1 reports solved at eps 1e-9 on its scaled problem; unscaled KKT ~1.4e-8",
 }
 
-#: KNOWN_CLAIMS at the line, decided by a machine's floating point: excused, never stale.
-AT_THE_LINE = frozenset({("qpsolvers:scs", "envelope-singular5-k5-n3-0004", "high")})
+#: Entries above that a machine's floating point decides (SCS, HiGHS): excused, never stale.
+AT_THE_LINE = frozenset({("qpsolvers:scs", "envelope-singular5-k5-n3-0004", "high"),
+                         *(k for k in KNOWN_FAILURES if k[0] == "qpsolvers:highs")})
 
 #: Solvers whose path reports no infeasibility (only found=False) on an infeasible QP: an
 #: honest miss there, reported, and a failure in the benchmark's success column.
@@ -263,7 +263,8 @@ def judge(name: str, item, judged_qp, result: Result, preset: str, mode: str = "
     elif claim and result.found and not rejected(result):
         ok, reason = True, f"{claim}; here {reason}"
     known = KNOWN_FAILURES.get((name, item.name))
-    if ok and known and preset == "high" and mode == "cold":  # a stale entry hides the next
+    stale = known and (name, item.name) not in AT_THE_LINE  # it would hide the next regression
+    if ok and stale and preset == "high" and mode == "cold":
         ok, reason = False, f"listed as a known failure ({known}) but agrees now: drop it"
     elif not result.found and not rejected(result) and (name in BASELINES or known):
         ok, reason = True, known or reason  # an honest, documented miss
