@@ -74,8 +74,7 @@ KNOWN_FAILURES = {
 #: at that preset only (cold and warm); stale at `high` cold like KNOWN_FAILURES.
 KNOWN_CLAIMS = {
     ("osqp", "envelope-singular5-k5-n3-0004", "high"):
-        "OSQP 1.1 reports solved at eps 1e-9 on its scaled problem; unscaled KKT ~7e-7 on an "
-        "arm with sigma_n = 1e-2 sigma_1",
+        "OSQP 1.1 reports solved at eps 1e-9 on its scaled problem; unscaled KKT ~7e-7",
     ("qpsolvers:scs", "envelope-singular5-k5-n3-0004", "high"):
         "SCS 3.3 reports solved; KKT 0.74-1.02e-9 (by machine) against 1e-9, sigma_n = 1e-2",
     ("osqp", "envelope-pose64-k64-n6-0006", "high"):
