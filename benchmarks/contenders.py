@@ -12,6 +12,7 @@ import functools
 
 import clarabel
 import daqp
+import numba
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -89,6 +90,39 @@ class Kernel(Contender):
         B = self.team.B
         self.latencies.append(float(B[team_kernels.LATENCY]))
         self.remember(B[team_kernels.STATUS] == 0, None, self.team.lam.copy(), None)
+
+
+@numba.njit(parallel=True)
+def side_by_side(J, lo, hi, V, Bs, Ws):
+    """The serial team kernel on each workspace Bs[c], Ws[c], one copy per thread."""
+    for c in numba.prange(Bs.shape[0]):
+        team_kernels.team(J, lo, hi, V, Bs[c], Ws[c])
+
+
+class SideBySide(Kernel):
+    """`copies` runs of the serial team kernel at once, one per numba thread, each on its own
+    copy of the workspace from the same start: the same work as the serial kernel's, copies
+    times over. copies x serial / this is what the machine itself gives threads running
+    independent serial kernels (an idle core per copy: `copies`), the ceiling of any parallel
+    speed-up of the team kernel there."""
+
+    def __init__(self, name: str, copies: int, tol: float = TOL) -> None:
+        super().__init__(name, tol=tol)
+        self.copies = copies
+
+    def load(self, qp: CoopQP, warm: bool) -> None:
+        super().load(qp, warm)
+        B, W = self.team.B, self.team.W
+        self.Bs, self.Ws = np.repeat(B[None], self.copies, 0), np.repeat(W[None], self.copies, 0)
+        self.args = self.args[:4] + (self.Bs, self.Ws)
+        numba.set_num_threads(self.copies)
+
+    def call(self) -> None:
+        side_by_side(*self.args)
+
+    def keep(self) -> None:
+        self.team.B[:] = self.Bs[0]  # copy 0's answer: the warm start of the next period
+        super().keep()
 
 
 class Thin(Contender):

@@ -21,6 +21,12 @@ for ratios). The contenders are in benchmarks/contenders.py:
   as DAQP starts cold from its equalities; the default starts from lambda = 0);
 - full path against full path: `solvers.make(name, preset).solve(qp, warm)`.
 
+The thin API's goals are judged like for like: the network on its buffers against the raw
+`daqp.Model` call (data written before the clock on both sides), and both teams' whole calls
+(the caller's per-arm arrays copied in inside the clock on both sides). Case (d) also runs the
+serial kernel on two workspaces at once, one per thread: what this machine gives two threads
+doing independent serial work, the ceiling of any parallel speed-up here.
+
 Cases: (a) the 5.1 square (both Puma 560 as one team, k = 2) at T_s = 1 ms, warm, along the
 trajectory; (b) 20 unrelated well-conditioned one-arm Puma 560 QPs, cold; (c) a random team of
 k = 64 six-joint arms, warm along its path; (d) k = 1024 random 7-joint arms, warm, preset mid,
@@ -60,6 +66,7 @@ from benchmarks.contenders import (  # noqa: E402
     Path_,
     RawClarabel,
     RawOSQP,
+    SideBySide,
     thin,
 )
 from solvers.problem import CoopQP, speed_bounds  # noqa: E402
@@ -199,16 +206,31 @@ def report(title: str, times: dict, contenders: list[Contender],
                 print(f"  fastest native raw call ({best}) / {name}: "
                       f"{x_ratio(interval(times[best], times[name]))}")
     if "daqp.Model raw" in times and whole is not None:
-        stat = interval(times["daqp.Model raw"], times["dualnet thin (whole call)"])
-        goal(whole[0], stat, whole[1], True, "daqp.Model raw / dualnet thin (whole call, per-arm "
-             f"copy-in) {x_ratio(stat)}", f"{whole[1]:g} x")
-        if LEAST_NORM in times:
-            stat = interval(times["daqp.Model raw"], times[LEAST_NORM])
-            goal(whole[0] + ", least-norm cold start", stat, whole[1], True,
-                 f"daqp.Model raw / {LEAST_NORM} {x_ratio(stat)}", f"{whole[1]:g} x")
+        whole_goals(times, *whole)
     print("  dualnet full path / dualnet kernel: "
           f"{x_ratio(interval(net, times['dualnet kernel']))}; dualnet full path in all "
           f"{np.median(net) * 1e6:.2f} us")
+
+
+def whole_goals(times: dict, name: str, bound: float) -> None:
+    """The thin API's goal, like for like: the data in preallocated buffers before the clock
+    on both sides (the raw `daqp.Model` call's protocol, and the network's on its buffers), and
+    the caller's per-arm arrays copied in inside the clock on both sides (DAQP through the same
+    thin API); the network's copy-in against the raw call, which copies nothing, beside them."""
+    pairs = [("daqp.Model raw", "dualnet thin (on buffers)", "data in buffers before the "
+              "clock, both"),
+             ("daqp thin (whole call)", "dualnet thin (whole call)", "per-arm copy-in in the "
+              "clock, both")]
+    if LEAST_NORM in times:
+        pairs.append(("daqp thin (whole call)", LEAST_NORM, "per-arm copy-in, both; the "
+                      "least-norm cold start"))
+    for peer, ours, protocol in pairs:
+        stat = interval(times[peer], times[ours])
+        goal(f"{name} ({protocol})", stat, bound, True, f"{peer} / {ours} {x_ratio(stat)}",
+             f"{bound:g} x")
+    stat = interval(times["daqp.Model raw"], times["dualnet thin (whole call)"])
+    print(f"  not like for like: daqp.Model raw (no copy-in) / dualnet thin (whole call, copy-in "
+          f"in the clock) {x_ratio(stat)}")
 
 
 def case(title: str, qps: list[CoopQP], rounds: int, warm: bool,
@@ -227,8 +249,10 @@ def big_team(periods: int, tol: float = 1e-6) -> None:
 
     cores = numba.config.NUMBA_NUM_THREADS
     qps = roll_out(random_team(1024, 7, seed=0), periods, 1e-3)
+    pair = f"{cores} serial kernels side by side"
     cs = [Kernel("serial kernel", tol=tol), Kernel("parallel kernel", threads=cores, tol=tol),
-          RawOSQP(tol), RawClarabel(tol), Path_("dualnet solve", "dualnet", tol)]
+          RawOSQP(tol), RawClarabel(tol), Path_("dualnet solve", "dualnet", tol),
+          SideBySide(pair, cores, tol=tol)]
     times = race(qps, cs, 2, True)
     print(f"\n(d) random team, k = 1024, m = 7, warm, preset mid, {periods} periods x 2   "
           f"(load {os.getloadavg()[0]:.2f} at the end; threading layer "
@@ -248,8 +272,13 @@ def big_team(periods: int, tol: float = 1e-6) -> None:
         GOALS.append("  GOAL k = 1024 vs fastest peer: no peer solved every QP: missed")
         print(GOALS[-1])
     stat = interval(times["serial kernel"], times["parallel kernel"])
+    ceiling = interval(cores * times["serial kernel"], times[pair])
+    print(f"  this machine's ceiling for {cores} threads: {cores} x serial kernel / {pair} "
+          f"{x_ratio(ceiling)} ({cores} x with an idle core per thread); the parallel kernel "
+          f"reaches {stat[0] / ceiling[0]:.2f} of it")
     goal("k = 1024 parallel / serial", stat, 1.7, True, f"serial / parallel kernel on {cores} "
-         f"threads {x_ratio(stat)} (the goal is for an idle second core: see the load)", "1.7 x")
+         f"threads {x_ratio(stat)} (the goal is for an idle second core: this machine's "
+         f"ceiling above)", "1.7 x")
 
 
 def template_k2() -> None:

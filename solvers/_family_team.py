@@ -20,23 +20,16 @@ from solvers._dualnet_kernels import extrapolate, field
 from solvers._family_kernels import ACCEL, LVI, METHOD, NEWTON, NPAR, accel, lvi, newton, sdnn
 from solvers._team_kernels import (
     GAP_TOL,
-    INFEASIBLE,
-    ITERATIONS,
-    LATENCY,
     LIMIT,
-    MAX_ITER,
     MAX_ITER_SLOT,
     MEASURE,
-    OPTIMAL,
     PREDICT,
     SOLVE_TIME,
-    STATUS,
     STEP,
-    TIME_EPS,
-    TIME_LIMIT,
     TOL,
     layout,
     now,
+    summarise,
 )
 
 
@@ -89,25 +82,6 @@ def _module(i, J, lo, hi, V, B, W, deadline, at, P):
 
 
 @njit(cache=True)
-def _summarise(B, k, at):
-    """Team status (infeasible > time_limit > max_iter > optimal), the slowest module's
-    iterations, network time and wall time."""
-    its0, codes0, times0, teps0 = at[3], at[4], at[5], at[6]
-    seen, its, teps, slowest = 0, 0.0, 0.0, 0.0
-    for i in range(k):
-        seen |= 1 << int(B[codes0 + i])
-        its = max(its, B[its0 + i])
-        teps = max(teps, B[teps0 + i])
-        slowest = max(slowest, B[times0 + i])
-    status = OPTIMAL
-    for code in (MAX_ITER, TIME_LIMIT, INFEASIBLE):
-        if seen & (1 << code):
-            status = code
-    B[STATUS], B[ITERATIONS], B[TIME_EPS] = status, its, teps
-    B[LATENCY] = slowest if B[MEASURE] != 0.0 else math.nan
-
-
-@njit(cache=True)
 def family_team(J, lo, hi, V, B, W):
     """All k modules one after another, in place on B, W (the team call of `team.team`)."""
     k, n, width = J.shape
@@ -126,7 +100,7 @@ def family_team(J, lo, hi, V, B, W):
             t = end
         else:
             B[at[5] + i] = math.nan
-    _summarise(B, k, at)
+    summarise(B, k, at)
     B[SOLVE_TIME] = now(ts) - start
 
 

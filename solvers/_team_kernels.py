@@ -6,7 +6,7 @@ J = 0 and bounds [0, 0], so its output is exactly 0 and it adds exactly 0 to eve
 trajectory is the unpadded module's). The per-shape workspace is two buffers, so numba's
 dispatch unboxes few arrays:
 
-- ``B`` (float64, 1-D): the header (`TOL` .. `SOLVE_TIME`), then lambda (k n), x (sum m_i), mu
+- ``B`` (float64, 1-D): the header (`TOL` .. `X_SUM`), then lambda (k n), x (sum m_i), mu
   (sum m_i), per-module iterations, codes, wall times and network times, then the scratch
   (lambda_{k-1} (k n) and theta (k m_max)). Everything up to the scratch is the team's answer:
   one copy of that block is the read-out.
@@ -74,7 +74,10 @@ STATUS, ITERATIONS, TIME_EPS, LATENCY, SOLVE_TIME = range(9, 14)
 #: COLD: set by the start writers when the start is lambda = 0; LEAST_NORM: the option that
 #: then starts each module from `least_norm_start` instead.
 COLD, LEAST_NORM = 14, 15
-HEAD = 16
+#: The sum of x's entries in order (finite exactly when `solvers.base`'s finiteness test of x
+#: passes): a reader checks the answer from one header entry.
+X_SUM = 16
+HEAD = 17
 
 # clock_gettime(clockid, struct timespec *) from the C library, linked by name (so the compiled
 # kernels can be cached, which a ctypes function pointer would prevent); the pointer is passed
@@ -199,10 +202,10 @@ def _module(i, J, lo, hi, V, B, W, deadline, at):
 
 
 @njit(cache=True)
-def _summarise(B, k, at):
+def summarise(B, k, at):
     """The team's status (infeasible > time_limit > max_iter > optimal), iterations and
     network time (the slowest module's: modules run side by side) and latency."""
-    _, _, _, its0, codes0, times0, teps0, _, _, _, _ = at
+    _, x0, z0, its0, codes0, times0, teps0, _, _, _, _ = at
     seen = 0  # bit c set: some module stopped with code c
     its, teps, slowest = 0.0, 0.0, 0.0
     for i in range(k):
@@ -216,6 +219,10 @@ def _summarise(B, k, at):
             status = code
     B[STATUS], B[ITERATIONS], B[TIME_EPS] = status, its, teps
     B[LATENCY] = slowest if B[MEASURE] != 0.0 else math.nan
+    total = 0.0
+    for j in range(x0, z0):
+        total += B[j]
+    B[X_SUM] = total
 
 
 @njit(cache=True)
@@ -245,7 +252,7 @@ def _team(J, lo, hi, V, B, W):
             t = end
         else:
             B[times0 + i] = math.nan
-    _summarise(B, k, at)
+    summarise(B, k, at)
     B[SOLVE_TIME] = now(ts) - start
 
 
@@ -264,7 +271,7 @@ def team_parallel(J, lo, hi, V, B, W):
         t = now(ts) if measure else 0.0
         _module(i, J, lo, hi, V, B, W, deadline, at)
         B[times0 + i] = now(ts) - t if measure else math.nan
-    _summarise(B, k, at)
+    summarise(B, k, at)
     B[SOLVE_TIME] = now(W[0, 2:4]) - start
 
 

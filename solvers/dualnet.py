@@ -89,6 +89,7 @@ from solvers.base import (
     check_choice,
     check_options,
 )
+from solvers.extras import LazyExtras
 from solvers.problem import CoopQP, g
 from solvers.team_api import COLD_STARTS, NetworkTeam, compiled
 
@@ -267,13 +268,8 @@ class DualNet(Solver):
 
     def _parts(self, net: NetworkTeam, out: np.ndarray, head: list[float]) -> tuple:
         """(x, y, z_box, iterations, solve_time, extras) of an answer block `out`."""
-        y, x, z, its, codes, times, teps = net.at[:7]
-        k = net.k
-        done = int(head[team.STATUS]) == kernels.OPTIMAL  # every module converged
-        extras = self._module_extras(out[its:its + k].astype(np.int64), None if done else
-                                     out[codes:codes + k].astype(np.int64),
-                                     out[times:times + k], out[teps:teps + k],
-                                     head[team.TIME_EPS], head[team.LATENCY])
+        y, x, z, its = net.at[:4]
+        extras = LazyExtras(self._block_extras, out, net.at, net.k, head)
         return (out[x:z], out[y:x], out[z:its], int(head[team.ITERATIONS]),
                 head[team.SOLVE_TIME], extras)
 
@@ -304,15 +300,16 @@ class DualNet(Solver):
             return Result.failure("error", f"{type(exc).__name__}: {exc}",
                                   runtime=time.perf_counter() - t1, prepare_time=t1 - t0)
         t2 = time.perf_counter()
-        out, head = self._read(net)
-        x, y, z, iterations, solve_time, extras = self._parts(net, out, head)
-        if int(head[team.STATUS]) != kernels.OPTIMAL or not math.isfinite(sum(x.tolist())):
-            start = WarmStart.of(warm, qp)
-            outcome = Outcome(STATUS_NAMES[int(head[team.STATUS])], x, y, z, iterations,
-                              solve_time, extras)
-            return self.finish(qp, outcome, t2 - t1, t1 - t0, start)
-        return Result(x, True, "optimal", y, z, iterations, t2 - t1, solve_time, t1 - t0,
-                      extras, None if warm is None else (warm.x, warm.y, warm.z_box))
+        out = net.B[:net.end].copy()  # `_read`, inline
+        head = out[:team.HEAD].tolist()
+        if head[team.STATUS] != kernels.OPTIMAL or not math.isfinite(head[team.X_SUM]):
+            outcome = Outcome(STATUS_NAMES[int(head[team.STATUS])], *self._parts(net, out, head))
+            return self.finish(qp, outcome, t2 - t1, t1 - t0, WarmStart.of(warm, qp))
+        y, x, z, its = net.at[:4]  # as `_parts` reads them
+        return Result(out[x:z], True, "optimal", out[y:x], out[z:its],
+                      int(head[team.ITERATIONS]), t2 - t1, head[team.SOLVE_TIME], t1 - t0,
+                      LazyExtras(self._block_extras, out, net.at, net.k, head),
+                      None if warm is None else (warm.x, warm.y, warm.z_box))
 
     def finish(self, qp: CoopQP, out: Outcome, runtime: float, prepare_time: float,
                start: WarmStart) -> Result:
@@ -324,6 +321,17 @@ class DualNet(Solver):
                                   "bounds (Farkas certificate)")
         return res
 
+
+    def _block_extras(self, out: np.ndarray, at: tuple, k: int,
+                      head: list[float]) -> dict[str, Any]:
+        """The modules' extras read from an answer block `out` (offsets `at`, header `head`):
+        made on first use (`LazyExtras`), views of `out`, the answer's own copy."""
+        its, codes, times, teps = at[3:7]
+        done = int(head[team.STATUS]) == kernels.OPTIMAL  # every module converged
+        return self._module_extras(out[its:its + k].astype(np.int64), None if done else
+                                   out[codes:codes + k].astype(np.int64),
+                                   out[times:times + k], out[teps:teps + k],
+                                   head[team.TIME_EPS], head[team.LATENCY])
 
     def _module_extras(self, its: np.ndarray, codes: np.ndarray | None, times: np.ndarray,
                        teps: np.ndarray, time_eps: float, latency: float) -> dict[str, Any]:

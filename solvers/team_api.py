@@ -229,12 +229,12 @@ class NetworkTeam(TeamBuffers):
         if sig not in calls.write_start.overloads:
             calls.write_start.compile(sig)
         self._start = calls.write_start.overloads[sig].entry_point  # once: then the entry
+        self._slots = (self.at[0], self.at[8], self.k * self.n)
         self.start_from = self._start_from
         self._start_from(y, y_prev, predict)
 
     def _start_from(self, y: Any, y_prev: Any, predict: bool) -> None:
-        self._start(self.B, _vector(y), _vector(y_prev), predict, self.at[0], self.at[8],
-                    self.k * self.n)
+        self._start(self.B, _vector(y), _vector(y_prev), predict, *self._slots)
 
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
