@@ -305,22 +305,26 @@ def scale(ks: list[int], periods: int) -> None:
           f"efficiency = (serial / parallel) / {cores} threads")
     print(f"  {'k':>5s} {'serial kernel':>30s} {'parallel 1 thread':>30s} "
           f"{f'parallel {cores} threads':>30s} {'speed-up':>20s} {'efficiency':>10s} "
-          f"{'latency serial':>16s} {'dualnet solve':>16s} {'load':>6s}")
+          f"{'ceiling':>20s} {'latency serial':>16s} {'dualnet solve':>16s} {'load':>6s}")
     for k in ks:
         qps = roll_out(random_team(k, 7, seed=0), periods, 1e-3)
         cs = [Kernel("serial"), Kernel("parallel1", threads=1),
-              Kernel("parallel", threads=cores), Path_("solve", "dualnet")]
+              Kernel("parallel", threads=cores), Path_("solve", "dualnet"),
+              SideBySide("side by side", cores)]
         times = race(qps, cs, max(1, 64 // periods), True)
         lat = np.median(cs[0].latencies)
         up = interval(times["serial"], times["parallel"])
+        ceiling = interval(cores * times["serial"], times["side by side"])
         print(f"  {k:5d} {us(interval(times['serial'])):>30s} "
               f"{us(interval(times['parallel1'])):>30s} {us(interval(times['parallel'])):>30s} "
-              f"{x_ratio(up):>20s} {up[0] / cores:10.2f} "
+              f"{x_ratio(up):>20s} {up[0] / cores:10.2f} {x_ratio(ceiling):>20s} "
               f"{lat * 1e6:13.2f} us {np.median(times['solve']) * 1e6:13.2f} us "
               f"{os.getloadavg()[0]:6.2f}")
     print(f"  threading layer {numba.threading_layer()}, OMP_WAIT_POLICY "
           f"{os.environ.get('OMP_WAIT_POLICY')}; goals: k = 1024 serial <= 1.1 ms per call "
-          "(mid: case d); parallel speed-up >= 1.7 x with an idle core at k >= 64")
+          "(mid: case d); parallel speed-up >= 1.7 x with an idle core at k >= 64; ceiling: "
+          f"{cores} x serial / {cores} serial kernels side by side, one per thread (what this "
+          "machine gives threads doing independent serial work)")
 
 
 def main() -> None:
