@@ -23,6 +23,7 @@ from solvers import _team_kernels as team_kernels
 from solvers.base import WarmStart
 from solvers.problem import CoopQP
 from solvers.team_api import DaqpTeam, NetworkTeam
+from solvers.team_peers import ClarabelTeam, OsqpTeam, ProxqpTeam
 
 TOL = 1e-9
 PRESETS = {1e-9: "high", 1e-6: "mid", 1e-3: "low"}
@@ -339,11 +340,14 @@ LEAST_NORM = "dualnet thin (whole, least-norm)"
 
 
 def thin(tol: float = TOL, cold: bool = False) -> list[Contender]:
-    """The thin API's whole calls, the network's and DAQP's, and the network's on buffers;
+    """The thin API's whole calls (the network's, DAQP's, OSQP's, ProxQP's, Clarabel's) and the
+    network's on buffers;
     `cold`: also the network's whole call with cold_start="least-norm"."""
     out = [Thin("dualnet thin (whole call)", NetworkTeam, tol=tol),
            Thin("dualnet thin (on buffers)", NetworkTeam, buffers=True, tol=tol),
            Thin("daqp thin (whole call)", DaqpTeam, tol=tol)]
+    out += [Thin(f"{name} thin (whole call)", cls, tol=tol) for name, cls in
+            (("osqp", OsqpTeam), ("proxsuite", ProxqpTeam), ("clarabel", ClarabelTeam))]
     if cold:
         out.append(Thin(LEAST_NORM, functools.partial(NetworkTeam, cold_start="least-norm"),
                         tol=tol))

@@ -14,16 +14,18 @@ for ratios). The contenders are in benchmarks/contenders.py:
   (update + solve). In warm mode the network extrapolates 2 lambda_k - lambda_{k-1}
   (guarded), OSQP and ProxQP start from 2 a_k - a_{k-1}; Clarabel (interior point) takes no
   warm start;
-- the thin controller API (`solvers.team_api`): the whole call a controller makes, its data
-  copied in from per-arm arrays, checked, solved (NetworkTeam, DaqpTeam), and the network's on
-  data already in its buffers (as the raw calls get theirs); in cold cases also the network's
+- the thin controller API (`solvers.team_api`, `solvers.team_peers`): the whole call a
+  controller makes, its data copied in from per-arm arrays, checked, solved (NetworkTeam,
+  DaqpTeam, OsqpTeam, ProxqpTeam, ClarabelTeam), and the network's on data already in its
+  buffers (as the raw calls get theirs); in cold cases also the network's
   whole call with cold_start="least-norm" (each module from the dual of the least-norm answer,
   as DAQP starts cold from its equalities; the default starts from lambda = 0);
 - full path against full path: `solvers.make(name, preset).solve(qp, warm)`.
 
 The thin API's goals are judged like for like: the network on its buffers against the raw
-`daqp.Model` call (data written before the clock on both sides), and both teams' whole calls
-(the caller's per-arm arrays copied in inside the clock on both sides). Case (d) also runs the
+`daqp.Model` call (data written before the clock on both sides), and the network's whole call
+against the fastest native library's through the same API (the caller's per-arm arrays copied
+in inside the clock on both sides). Case (d) also runs the
 serial kernel on two workspaces at once, one per thread: what this machine gives two threads
 doing independent serial work, the ceiling of any parallel speed-up here.
 
@@ -190,7 +192,8 @@ def report(title: str, times: dict, contenders: list[Contender],
     for c in contenders:
         print(row(c.name, times[c.name], c.failed))
     raw = {c.name: median(times, c.name) for c in contenders
-           if c.raw and c.failed == 0 and not c.name.startswith(("dualnet", "daqp thin"))}
+           if c.raw and c.failed == 0 and " thin " not in c.name and
+           not c.name.startswith("dualnet")}
     full = {c.name: median(times, c.name) for c in contenders
             if isinstance(c, Path_) and c.failed == 0 and not c.name.startswith("dualnet")}
     net = times["dualnet solve"]
@@ -205,25 +208,31 @@ def report(title: str, times: dict, contenders: list[Contender],
             for name in ("dualnet thin (whole call)", "dualnet thin (on buffers)"):
                 print(f"  fastest native raw call ({best}) / {name}: "
                       f"{x_ratio(interval(times[best], times[name]))}")
-    if "daqp.Model raw" in times and whole is not None:
-        whole_goals(times, *whole)
+    peers = [c.name for c in contenders if c.name.endswith("thin (whole call)") and
+             not c.name.startswith("dualnet") and c.failed == 0]
+    if peers:
+        peer = min(peers, key=lambda p: median(times, p))
+        if whole is not None:
+            whole_goals(times, peer, *whole)
+        else:
+            print(f"  fastest native thin whole call ({peer}) / dualnet thin (whole call): "
+                  f"{x_ratio(interval(times[peer], times['dualnet thin (whole call)']))}")
     print("  dualnet full path / dualnet kernel: "
           f"{x_ratio(interval(net, times['dualnet kernel']))}; dualnet full path in all "
           f"{np.median(net) * 1e6:.2f} us")
 
 
-def whole_goals(times: dict, name: str, bound: float) -> None:
+def whole_goals(times: dict, peer: str, name: str, bound: float) -> None:
     """The thin API's goal, like for like: the data in preallocated buffers before the clock
     on both sides (the raw `daqp.Model` call's protocol, and the network's on its buffers), and
-    the caller's per-arm arrays copied in inside the clock on both sides (DAQP through the same
-    thin API); the network's copy-in against the raw call, which copies nothing, beside them."""
+    the caller's per-arm arrays copied in inside the clock on both sides (`peer`: the fastest
+    native library through the same thin API); the network's copy-in against the raw call,
+    which copies nothing, beside them."""
     pairs = [("daqp.Model raw", "dualnet thin (on buffers)", "data in buffers before the "
               "clock, both"),
-             ("daqp thin (whole call)", "dualnet thin (whole call)", "per-arm copy-in in the "
-              "clock, both")]
+             (peer, "dualnet thin (whole call)", "per-arm copy-in in the clock, both")]
     if LEAST_NORM in times:
-        pairs.append(("daqp thin (whole call)", LEAST_NORM, "per-arm copy-in, both; the "
-                      "least-norm cold start"))
+        pairs.append((peer, LEAST_NORM, "per-arm copy-in, both; the least-norm cold start"))
     for peer, ours, protocol in pairs:
         stat = interval(times[peer], times[ours])
         goal(f"{name} ({protocol})", stat, bound, True, f"{peer} / {ours} {x_ratio(stat)}",

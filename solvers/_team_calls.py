@@ -177,6 +177,54 @@ def dense_own(J, lo, hi, V, W, A, bu, bl):
 
 
 @njit(cache=True)
+def sparse_blocks(J, lo, hi, V, W, Ax, rhs, negated):
+    """The team's buffers into a sparse QP's data. Ax: the values of A = [blockdiag J_i; I]
+    (OSQP's) or, negated, [blockdiag J_i; I; -I] (Clarabel's), in CSC order: column c (joint
+    j of arm i) holds J_i[:, j], then its identity entries. rhs: OSQP's l and u one after the
+    other, [v; lower] and [v; upper] (2 (k n + N) entries), or Clarabel's b = [v; upper;
+    -lower] (k n + 2 N), negated."""
+    k, n, _ = J.shape
+    kn, N = k * n, W[k - 1, 0] + W[k - 1, 1]
+    per_column = n + 2 if negated else n + 1
+    # where each part of rhs starts: v (and v again), the first and the second bound
+    v2, first, second = (0, kn, kn + N) if negated else (kn + N, kn, 2 * kn + N)
+    for i in range(k):
+        m, off = W[i, 0], W[i, 1]
+        for r in range(n):
+            rhs[i * n + r] = rhs[v2 + i * n + r] = V[i, r]
+        for j in range(m):
+            base = (off + j) * per_column
+            for r in range(n):
+                Ax[base + r] = J[i, r, j]
+            Ax[base + n] = 1.0
+            if negated:
+                Ax[base + n + 1] = -1.0
+                rhs[first + off + j], rhs[second + off + j] = hi[i, j], -lo[i, j]
+            else:
+                rhs[first + off + j], rhs[second + off + j] = lo[i, j], hi[i, j]
+
+
+@njit(cache=True)
+def sparse_given(Js, v, los, his, J, lo, hi, V, W, Ax, rhs, negated):
+    """`load_arms` then `sparse_blocks`: 0, or -fault."""
+    fault = load_arms(Js, v, los, his, J, lo, hi, V, W)
+    if fault != 0:
+        return -fault
+    sparse_blocks(J, lo, hi, V, W, Ax, rhs, negated)
+    return 0
+
+
+@njit(cache=True)
+def sparse_own(J, lo, hi, V, W, Ax, rhs, negated):
+    """`sparse_given` on the data already in the buffers."""
+    fault = check_inputs(J, lo, hi, V, W)
+    if fault != 0:
+        return -fault
+    sparse_blocks(J, lo, hi, V, W, Ax, rhs, negated)
+    return 0
+
+
+@njit(cache=True)
 def _finite(a, size):
     if a.size != size:
         return False

@@ -28,7 +28,7 @@ from solvers.base import (
 from solvers.problem import CoopQP
 
 _S = clarabel.SolverStatus
-_STATUS = {
+STATUS = {
     _S.Solved: "optimal",
     _S.AlmostSolved: "max_iter",  # only the reduced tolerances were met before stalling
     _S.MaxIterations: "max_iter",
@@ -91,7 +91,7 @@ class ClarabelSolver(Solver):
         ours; z split into y = z_eq and z_box = z_upper - z_lower."""
         sol, (kn, N) = out
         z = np.asarray(sol.z, dtype=float)
-        return Outcome(_STATUS.get(sol.status, "error"), np.asarray(sol.x, dtype=float),
+        return Outcome(STATUS.get(sol.status, "error"), np.asarray(sol.x, dtype=float),
                        z[:kn], z[kn:kn + N] - z[kn + N:], sol.iterations, sol.solve_time,
                        {"backend_status": str(sol.status)})
 

@@ -43,7 +43,7 @@ _STATUS = {
     "OSQP_TIME_LIMIT_REACHED": "time_limit",
 }
 #: OSQP's integer status -> ours, looked up without building an enum in the timed region.
-_BY_VALUE = {int(s.value): _STATUS.get(s.name, "error") for s in osqp.SolverStatus}
+STATUS_BY_VALUE = {int(s.value): _STATUS.get(s.name, "error") for s in osqp.SolverStatus}
 WARM_MODES = ("extrapolate", "previous")
 
 
@@ -108,7 +108,7 @@ class OSQPSolver(Solver):
         """OSQP's status in ours; its y split into our y (the equality rows) and z_box."""
         res, kn = out
         info = res.info
-        return Outcome(_BY_VALUE.get(info.status_val, "error"), res.x, res.y[:kn], res.y[kn:],
+        return Outcome(STATUS_BY_VALUE.get(info.status_val, "error"), res.x, res.y[:kn], res.y[kn:],
                        info.iter, info.solve_time, {"backend_status": info.status})
 
 

@@ -231,7 +231,7 @@ class CoopQP:
         box = tuple(float(s) for s in box)
         cache = self.__dict__.setdefault("_csc", {})
         if box not in cache:
-            indices, indptr, shape = _pattern(self.n, self.ms, box)
+            indices, indptr, shape = csc_pattern(self.n, self.ms, box)
             signs = np.asarray(box, dtype=float)
             data = np.concatenate([np.column_stack(
                 [J.T, np.broadcast_to(signs, (J.shape[1], len(box)))]).ravel()
@@ -328,7 +328,7 @@ class TeamArrays:
 
 
 @functools.lru_cache(maxsize=64)
-def _pattern(n: int, ms: tuple[int, ...], box: tuple[float, ...]):
+def csc_pattern(n: int, ms: tuple[int, ...], box: tuple[float, ...]):
     """CSC indices, indptr and shape of `CoopQP.csc` for one shape (cached)."""
     k, N = len(ms), sum(ms)
     arm = np.repeat(np.arange(k), ms)  # arm of each column

@@ -83,6 +83,9 @@ def _vector(value: Any) -> np.ndarray:
 class TeamBuffers:
     """A team shape's input buffers (padded) and the copy of J, v, bounds into them."""
 
+    #: The compiled call `load` makes on the buffers' own data (each team sets its own).
+    own_call: CPUDispatcher | None = None
+
     def __init__(self, ms: Sequence[int], n: int) -> None:
         self.ms, self.n, self.k = tuple(int(m) for m in ms), int(n), len(ms)
         if self.k < 1 or self.n < 1 or min(self.ms) < self.n:
@@ -140,6 +143,27 @@ class TeamBuffers:
                 raise ValueError(f"{what}[{i}] must have shape {dst.shape}, got "
                                  f"{part.shape}.")
             pairs.append((dst, part))
+
+    def load(self, given: CPUDispatcher, J: Any, v: Any, lower: Any, upper: Any) -> int:
+        """The period's data (J None: the buffers as they are) checked and written on by one
+        compiled call: `given` on the caller's per-arm arrays, else `self._own` on the buffers
+        (`own_call`), both on `self._rest`; bad input raises its ValueError sentence. The
+        call's code (>= 0)."""
+        code = None
+        if J is not None:
+            J, lower, upper = _seq(J), _seq(lower), _seq(upper)
+            code = self.given(given, J, v, lower, upper, self._rest)
+            if code is None:  # stacked, or not float64 arrays: copied in Python
+                self.copy_in(J, v, lower, upper)
+        if code is None:
+            code = self._own(*self._rest)
+        if code < 0:
+            self.fault(code, J, v, lower, upper)
+        return code
+
+    def _own(self, *args: Any) -> int:
+        self._own = compiled(self.own_call, args)  # once: then the entry itself
+        return self._own(*args)
 
     def given(self, kernel: CPUDispatcher, J: Any, v: Any, lower: Any, upper: Any,
               rest: tuple) -> int | None:
@@ -313,6 +337,8 @@ class DaqpTeam(TeamBuffers):
     settings: DAQP's own (default primal_tol = dual_tol = tol).
     """
 
+    own_call = calls.dense_own
+
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  **settings: Any) -> None:
         super().__init__(ms, n)
@@ -334,23 +360,10 @@ class DaqpTeam(TeamBuffers):
         """Forget the working set: the next solve starts from the equalities alone."""
         self._cold = True
 
-    def _own(self, *args: Any) -> int:
-        self._own = compiled(calls.dense_own, args)  # once: then the entry itself
-        return self._own(*args)
-
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
-        code = None
-        if J is not None:
-            J, lower, upper = _seq(J), _seq(lower), _seq(upper)
-            code = self.given(calls.dense_given, J, v, lower, upper, self._rest)
-            if code is None:  # stacked, or not float64 arrays: copied in Python
-                self.copy_in(J, v, lower, upper)
-        if code is None:
-            code = self._own(*self._rest)
-        if code < 0:
-            self.fault(code, J, v, lower, upper)
+        code = self.load(calls.dense_given, J, v, lower, upper)
         if not self._set:
             flag, _ = self.model.setup(self.H, self.f, self.A, self.bu, self.bl, self.sense)
             if flag < 0:  # e.g. -6: an overdetermined start (fixed joints); no answer

@@ -1,12 +1,14 @@
 """What a controller calls every tick: the thin team API where a solver has one, else
 `Solver.solve`.
 
-The network (eq. 14) and DAQP have a thin controller API (`solvers.team_api`: one object per
-team shape, J, v and bounds copied into its own buffers, one compiled call or one
-`daqp.Model.solve` per period, warm from its own history); the whole call of a tick is then
-that call. Every other solver is called as `Solver.solve(qp, warm)` (the full Python path),
-warm from the last Result. Each `step` returns (x or None, the timed region in s, iterations,
-status); its caller times the whole step.
+The network (eq. 14), DAQP, OSQP, ProxQP and Clarabel have a thin controller API
+(`solvers.team_api`, `solvers.team_peers`: one object per team shape, J, v and bounds copied
+into its own buffers and the library's arrays in one compiled call, then one compiled team
+call or the library's update + solve, warm from its own history); the whole call of a tick is
+then that call. Every other solver, and a cell that fixes the iterations, is called as
+`Solver.solve(qp, warm)` (the full Python path), warm from the last Result. Each `step`
+returns (x or None, the timed region in s, iterations, status); its caller times the whole
+step.
 """
 
 from __future__ import annotations
@@ -19,8 +21,9 @@ from solvers import make
 from solvers.base import get_preset
 from solvers.problem import CoopQP
 
-#: Solvers stepped through the thin team API.
-THIN = ("dualnet", "daqp")
+#: Solvers stepped through the thin team API (the peers' classes: `solvers.team_peers`).
+PEERS = {"osqp": "OsqpTeam", "proxsuite": "ProxqpTeam", "clarabel": "ClarabelTeam"}
+THIN = ("dualnet", "daqp", *PEERS)
 #: The network's slot of the team call's own measured solve time (`solvers._team_kernels`).
 _SOLVE_TIME = 13
 
@@ -102,10 +105,30 @@ class ViaDaqpTeam:
         return (x.copy() if ok else None), self.model.solve_time, int(t.iterations), t.status
 
 
+class ViaPeerTeam:
+    """`OsqpTeam`, `ProxqpTeam` or `ClarabelTeam.solve(J, v, lower, upper)`; the timed region
+    is the library's update + solve (the wrapper's timed region)."""
+
+    def __init__(self, cell: Cell, qp: CoopQP) -> None:
+        from solvers import team_peers
+
+        cls = getattr(team_peers, PEERS[cell.solver])
+        self.api = f"{cls.__name__}.solve"
+        self.team = cls(qp.ms, qp.n, tol=get_preset(cell.preset).eps_abs, **cell.options())
+
+    def step(self, qp: CoopQP) -> tuple[Any, float, int, str]:
+        t = self.team
+        x = t.solve(qp.jacobians, qp.targets, qp.lower, qp.upper)
+        ok = t.status in ("optimal", "max_iter", "time_limit") and x is not None
+        return (x.copy() if ok else None), t.runtime, t.iterations, t.status
+
+
 def controller(cell: Cell, qp: CoopQP, thin: bool = True):
     """The tick's call for `cell` (`qp` fixes the team's shape)."""
     if thin and cell.solver == "dualnet":
         return ViaNetworkTeam(cell, qp)
     if thin and cell.solver == "daqp":
         return ViaDaqpTeam(cell, qp)
+    if thin and cell.solver in PEERS and cell.mode != "fixed":
+        return ViaPeerTeam(cell, qp)
     return ViaSolver(cell)

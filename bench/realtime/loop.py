@@ -2,8 +2,8 @@
 
 Each tick builds QP (5) at the arms' current state (`Plant.tick`, untimed), calls
 `Solver.solve(qp, warm)` (the whole call as a controller makes it: `call_s`; the solver's
-timed region: `runtime_s`; for the network and DAQP the call is their thin team API,
-`bench.realtime.controllers`), and holds the answer for one period (zero-order
+timed region: `runtime_s`; for the network, DAQP, OSQP, ProxQP and Clarabel the call is
+their thin team API, `bench.realtime.controllers`), and holds the answer for one period (zero-order
 hold; where a solve returns no x, the last speeds are held). A lap is the scenario's
 trajectory; laps repeat it from the start configuration. The first `warmup` ticks are run but
 not kept. A tick meets its deadline when its whole call takes at most the budget; it is
