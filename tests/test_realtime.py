@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 
 import numba
 import numpy as np
@@ -270,6 +271,12 @@ def test_contention_is_one_line_only_when_busy():
     line = contention(share=0.85, load=(0.1, 0, 0))
     assert line and "\n" not in line and "measured under contention" in line
     assert contention(share=0.95, load=(50.0, 0, 0))
+    # right after a run its own busy process is still in the load average: `own` leaves it
+    # out, and only it (the busy line is half a core's load per core)
+    at_line = 1.0 + 0.5 * (os.cpu_count() or 1)
+    assert contention(share=0.95, load=(at_line, 0, 0), own=1.0) is None
+    assert contention(share=0.95, load=(at_line + 0.01, 0, 0), own=1.0)
+    assert contention(share=0.95, load=(at_line, 0, 0))
 
 
 def test_conditions_line_names_threads_and_load():

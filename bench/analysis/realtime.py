@@ -260,11 +260,14 @@ def _blocks(df, meta, table, mark, plots) -> list[tuple]:
     blocks += [("p", line) for line in _head(meta)]
     blocks.append(("h2", f"Tails and deadline misses{mark}"))
     blocks.append(("p", "Whole call: what a controller calls each tick: the thin team API "
-                   "(`NetworkTeam.solve`, `DaqpTeam.solve`: J, v and bounds copied into the "
-                   "object's buffers, one compiled call or `daqp.Model.solve`) for the network "
-                   "and DAQP, `Solver.solve(qp, warm)` for the others (column api in "
+                   "(`NetworkTeam.solve`, `DaqpTeam.solve`, `OsqpTeam.solve`, "
+                   "`ProxqpTeam.solve`, `ClarabelTeam.solve`: J, v and bounds copied into the "
+                   "object's buffers and the library's arrays, one compiled call or the "
+                   "library's update and solve) for the network, DAQP, OSQP, ProxQP and "
+                   "Clarabel, `Solver.solve(qp, warm)` for the others (column api in "
                    "cells.csv); timed region: the solver's own calls (`Result.runtime`; the "
-                   "network's in-kernel clock; DAQP's own solve_time). Intervals: 95% circular "
+                   "network's in-kernel clock; DAQP's own solve_time; the peers' update and "
+                   "solve). Intervals: 95% circular "
                    "block bootstrap of the ticks (block length sqrt(n), in cells.csv); miss "
                    "rate: Wilson 95% (ticks counted as independent). A miss is a whole call "
                    "over the budget."))

@@ -94,13 +94,15 @@ def cpu_share(seconds: float = 0.2) -> float:
 
 
 def contention(seconds: float = 0.2, load: tuple[float, ...] | None = None,
-               share: float | None = None) -> str | None:
+               share: float | None = None, own: float = 0.0) -> str | None:
     """One line when the machine is busy (this process gets under QUIET_SHARE of a core, or
-    the 1-minute load per core is above BUSY_LOAD_PER_CORE), None when it is quiet."""
+    the 1-minute load per core is above BUSY_LOAD_PER_CORE), None when it is quiet. `own`:
+    the load the run itself still holds in the 1-minute average (a check right after a run
+    of one busy process: 1.0), left out of the busy load."""
     share = cpu_share(seconds) if share is None else share
     load = load_average() if load is None else load
     cores = os.cpu_count() or 1
-    per_core = (load[0] / cores) if load else 0.0
+    per_core = (max(load[0] - own, 0.0) / cores) if load else 0.0
     if share >= QUIET_SHARE and per_core <= BUSY_LOAD_PER_CORE:
         return None
     return (f"measured under contention: this process got {share:.0%} of a core and the "

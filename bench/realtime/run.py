@@ -190,7 +190,7 @@ def run(out: str | os.PathLike, cells: Sequence[Cell], ticks: int, ticks_other: 
         meta["compiled_allocations"] = _compiled(cells)
         write_json(meta_path, {**meta, "status": "finished", "wall_s": round(
             time.perf_counter() - start, 1), "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "contention_after": contention(), "failed_cells": failed})
+            "contention_after": contention(own=float(workers)), "failed_cells": failed})
     finally:
         lock.release()
     return path
