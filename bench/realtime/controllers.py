@@ -18,14 +18,13 @@ from typing import Any
 
 from bench.realtime.cells import Cell
 from solvers import make
+from solvers._team_kernels import SOLVE_TIME
 from solvers.base import get_preset
 from solvers.problem import CoopQP
 
 #: Solvers stepped through the thin team API (the peers' classes: `solvers.team_peers`).
 PEERS = {"osqp": "OsqpTeam", "proxsuite": "ProxqpTeam", "clarabel": "ClarabelTeam"}
 THIN = ("dualnet", "daqp", *PEERS)
-#: The network's slot of the team call's own measured solve time (`solvers._team_kernels`).
-_SOLVE_TIME = 13
 
 
 class ViaSolver:
@@ -66,7 +65,7 @@ class ViaNetworkTeam:
     def step(self, qp: CoopQP) -> tuple[Any, float, int, str]:
         t = self.team
         x = t.solve(qp.jacobians, qp.targets, qp.lower, qp.upper)
-        return x.copy(), float(t.B[_SOLVE_TIME]), t.iterations, t.status
+        return x.copy(), float(t.B[SOLVE_TIME]), t.iterations, t.status
 
 
 class _Reporting:
