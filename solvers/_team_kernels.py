@@ -16,7 +16,8 @@ Latency is measured, not modelled: with ``B[MEASURE]`` set, the kernel reads CLO
 (clock_gettime through ctypes, ~20 ns a read here) around each module, on the thread that runs
 it; a module's time is the wall time from just before its first step to just after its output
 is written. The serial kernel reads the clock k + 1 times (one module's end is the next one's
-start), the parallel one 2 k times. `clock_cost` measures what one read costs.
+start), the parallel one runs one chunk of consecutive modules per thread the same way (k +
+chunks reads). `clock_cost` measures what one read costs.
 
 Time limit (``B[LIMIT]`` seconds, 0: none): each module checks the clock between chunks of
 `CHUNK` steps (a multiple of CERT_EVERY: the certificate checks fall on the same steps, so the
@@ -63,6 +64,9 @@ if "NUMBA_THREADING_LAYER" not in os.environ and \
 
 
 TIME_LIMIT = 3
+#: Chunks of the parallel team kernel: one per thread numba may start (a compile-time constant,
+#: so the kernel can be cached; with fewer threads set, a thread runs several chunks in turn).
+CHUNKS = numba.config.NUMBA_NUM_THREADS
 #: Kinds of bad input `check_inputs` names (its code is 8 arm + kind).
 BAD_J, BAD_V, BAD_BOUND, CROSSED = 1, 2, 3, 4
 #: Steps between two looks at the clock under a time limit (~1-10 ms at these sizes).
@@ -258,19 +262,29 @@ def _team(J, lo, hi, V, B, W):
 
 @njit(cache=True, parallel=True)
 def team_parallel(J, lo, hi, V, B, W):
-    """`team` with the modules spread over numba's threads (prange): the same per-module
-    arithmetic, so the same results; each module's time is read on its own thread."""
+    """`team` with the modules spread over numba's threads: the modules in one contiguous
+    chunk per thread (prange over the chunks), each chunk run as the serial kernel runs its
+    modules (one clock read between two modules, on the chunk's thread): the same per-module
+    arithmetic, so the same results."""
     k, n, width = J.shape
     at = layout(k, n, W[k - 1, 0] + W[k - 1, 1], width)
     start = now(W[0, 2:4])
     deadline = start + B[LIMIT] if B[LIMIT] > 0.0 else math.inf
     measure = B[MEASURE] != 0.0
     times0 = at[5]
-    for i in prange(k):
-        ts = W[i, 2:4]
+    chunks = min(k, CHUNKS)
+    for c in prange(chunks):
+        first, end = c * k // chunks, (c + 1) * k // chunks
+        ts = W[first, 2:4]  # the chunk's own clock scratch
         t = now(ts) if measure else 0.0
-        _module(i, J, lo, hi, V, B, W, deadline, at)
-        B[times0 + i] = now(ts) - t if measure else math.nan
+        for i in range(first, end):
+            _module(i, J, lo, hi, V, B, W, deadline, at)
+            if measure:
+                done = now(ts)
+                B[times0 + i] = done - t
+                t = done
+            else:
+                B[times0 + i] = math.nan
     summarise(B, k, at)
     B[SOLVE_TIME] = now(W[0, 2:4]) - start
 
