@@ -245,19 +245,25 @@ def _team(J, lo, hi, V, B, W):
     ts = W[0, 2:4]
     start = now(ts)
     deadline = start + B[LIMIT] if B[LIMIT] > 0.0 else math.inf
-    measure = B[MEASURE] != 0.0
-    times0 = at[5]
-    t = start
-    for i in range(k):
-        _module(i, J, lo, hi, V, B, W, deadline, at)
-        if measure:
-            end = now(ts)
-            B[times0 + i] = end - t
-            t = end
-        else:
-            B[times0 + i] = math.nan
+    _modules(0, k, J, lo, hi, V, B, W, deadline, at, ts, start)
     summarise(B, k, at)
     B[SOLVE_TIME] = now(ts) - start
+
+
+@njit(cache=True)
+def _modules(first, end, J, lo, hi, V, B, W, deadline, at, ts, t):
+    """Modules first .. end - 1 one after another; with B[MEASURE], module i's time is the
+    span between two clock reads (ts: this thread's scratch), the first from t."""
+    measure = B[MEASURE] != 0.0
+    times0 = at[5]
+    for i in range(first, end):
+        _module(i, J, lo, hi, V, B, W, deadline, at)
+        if measure:
+            done = now(ts)
+            B[times0 + i] = done - t
+            t = done
+        else:
+            B[times0 + i] = math.nan
 
 
 @njit(cache=True, parallel=True)
@@ -271,20 +277,11 @@ def team_parallel(J, lo, hi, V, B, W):
     start = now(W[0, 2:4])
     deadline = start + B[LIMIT] if B[LIMIT] > 0.0 else math.inf
     measure = B[MEASURE] != 0.0
-    times0 = at[5]
     chunks = min(k, CHUNKS)
     for c in prange(chunks):
         first, end = c * k // chunks, (c + 1) * k // chunks
         ts = W[first, 2:4]  # the chunk's own clock scratch
-        t = now(ts) if measure else 0.0
-        for i in range(first, end):
-            _module(i, J, lo, hi, V, B, W, deadline, at)
-            if measure:
-                done = now(ts)
-                B[times0 + i] = done - t
-                t = done
-            else:
-                B[times0 + i] = math.nan
+        _modules(first, end, J, lo, hi, V, B, W, deadline, at, ts, now(ts) if measure else 0.0)
     summarise(B, k, at)
     B[SOLVE_TIME] = now(W[0, 2:4]) - start
 
