@@ -321,7 +321,6 @@ class DualNet(Solver):
                                   "bounds (Farkas certificate)")
         return res
 
-
     def _block_extras(self, out: np.ndarray, at: tuple, k: int,
                       head: list[float]) -> dict[str, Any]:
         """The modules' extras read from an answer block `out` (offsets `at`, header `head`):
