@@ -120,6 +120,9 @@ class OsqpTeam(_PeerTeam):
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
         self.load(calls.sparse_given, J, v, lower, upper)
+        x0, y0 = self.start()  # before the clock, as the wrapper's `prepare` makes it
+        if x0 is None:  # cold means cold: zero, not OSQP's last iterate
+            x0, y0 = np.zeros(self.N), np.zeros(self.kn + self.N)
         t0 = time.perf_counter()
         if self.solver is None:
             self.solver = osqp.OSQP()
@@ -127,9 +130,7 @@ class OsqpTeam(_PeerTeam):
                               self._A.copy(), self.l, self.u, **self.wrapper.settings)
         else:
             self.solver.update(Ax=self.Ax, l=self.l, u=self.u)
-        x0, y0 = self.start()  # cold means cold: zero, not OSQP's last iterate
-        self.solver.warm_start(x=np.zeros(self.N) if x0 is None else x0,
-                               y=np.zeros(self.kn + self.N) if y0 is None else y0)
+        self.solver.warm_start(x=x0, y=y0)
         res = self.solver.solve(raise_error=False)
         info = res.info
         return self.answered(OSQP_STATUS.get(info.status_val, "error"), res.x, res.y,
@@ -160,6 +161,7 @@ class ProxqpTeam(_PeerTeam):
         """x of QP (5) for this period's data (None: the buffers as they are)."""
         code = self.load(calls.dense_given, J, v, lower, upper)
         N, guess = self.N, proxqp.InitialGuess
+        x0, y0 = self.start()  # before the clock, as the wrapper's `prepare` makes it
         t0 = time.perf_counter()
         s = self.qp
         if s is None:
@@ -173,7 +175,6 @@ class ProxqpTeam(_PeerTeam):
             s.update(A=self.A if code & 1 else None, b=self.bu[N:] if bounds else None,
                      l_box=self.bl[:N] if bounds else None,
                      u_box=self.bu[:N] if bounds else None)
-        x0, y0 = self.start()
         if x0 is None:
             s.settings.initial_guess = guess.EQUALITY_CONSTRAINED_INITIAL_GUESS
             s.solve()

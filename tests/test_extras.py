@@ -25,7 +25,7 @@ OPERATIONS = {
     "ne": lambda d: d != {"a": 1}, "or": lambda d: d | {"c": 4}, "ror": lambda d: {"c": 4} | d,
     "pickle": lambda d: pickle.loads(pickle.dumps(d)), "copy": copy.copy,
     "deepcopy": copy.deepcopy, "method copy": lambda d: d.copy(),
-    "update into": lambda d: {"z": 0, **{}} | dict(d),
+    "update into": lambda d: (g := {"z": 0}, g.update(d), g)[2],
     "setdefault": lambda d: (d.setdefault("reason", "r"), dict(d)),
     "pop": lambda d: (d.pop("a"), dict(d)),
 }

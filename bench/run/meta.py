@@ -105,13 +105,14 @@ def start_meta(path: Path, cfg: GridConfig, names: list[str],
 
 
 def finish_meta(path: Path, meta: dict[str, Any], blas: list[dict[str, Any]],
-                **facts: Any) -> Path:
+                own: float = 0.0, **facts: Any) -> Path:
     """meta.json once the run is done (status "finished"): also the BLAS libraries as the
-    solves saw them (threadpoolctl's info) and `facts` (overhead, rows, wall time...)."""
+    solves saw them (threadpoolctl's info) and `facts` (overhead, rows, wall time...); `own`:
+    the run's own busy processes, left out of the after-run contention check's load."""
     return write_json(path, {
         **meta, "status": "finished", "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "conditions": {**meta.get("conditions", {}), "load_after": load_average()},
-        "contention_after": contention(0.05),
+        "contention_after": contention(0.05, own=own),
         "blas_threads": [{k: v for k, v in lib.items()
                           if k in ("internal_api", "num_threads", "version")} for lib in blas],
         **facts})

@@ -38,6 +38,15 @@ class RunOutput:
     wall_s: float
 
 
+def _busy_here(executor: Executor) -> float:
+    """The busy processes the run kept on this machine (their load is still in the 1-minute
+    average when the run ends): a local cluster's workers, else the one solving process; a
+    remote cluster's none."""
+    if not hasattr(executor, "workers"):
+        return 1.0
+    return float(executor.workers()) if getattr(executor, "cluster", None) is not None else 0.0
+
+
 def run(cfg: plan.GridConfig, out: str | os.PathLike, resume: bool = False,
         progress: Callable[[int], None] | None = None,
         on_start: Callable[[int], None] | None = None, isolate: bool = False,
@@ -80,13 +89,14 @@ def run(cfg: plan.GridConfig, out: str | os.PathLike, resume: bool = False,
                     progress(1)
             overhead = harness_overhead(first_qps) if first_qps else {}
             blas = threadpool_info()
+            own = _busy_here(executor)
     finally:
         executor.close()
         writer.close()
         lock.release()
         gc.unfreeze()
     wall_s = time.perf_counter() - t_start
-    meta_json.finish_meta(meta_path, meta, blas, harness_overhead=overhead,
+    meta_json.finish_meta(meta_path, meta, blas, own, harness_overhead=overhead,
                           sets=[s.label for s in specs], isolate=isolate,
                           rows=written + skipped, wall_s=wall_s)
     return RunOutput(written, skipped, csv_path, meta_path, wall_s)
