@@ -30,7 +30,9 @@ serial kernel on two workspaces at once, one per thread: what this machine gives
 doing independent serial work, the ceiling of any parallel speed-up here.
 
 Cases: (a) the 5.1 square (both Puma 560 as one team, k = 2) at T_s = 1 ms, warm, along the
-trajectory; (b) 20 unrelated well-conditioned one-arm Puma 560 QPs, cold; (c) a random team of
+trajectory, in the race and again with each contender alone over the periods (back to back,
+its caches warm: a control thread doing nothing else between solves); (b) 20 unrelated
+well-conditioned one-arm Puma 560 QPs, cold; (c) a random team of
 k = 64 six-joint arms, warm along its path; (d) k = 1024 random 7-joint arms, warm, preset mid,
 against the peers that fit (sparse OSQP, Clarabel). --scale: the team call against k (serial,
 parallel on 1 thread and on all cores, parallel efficiency) beside the measured latency.
@@ -173,6 +175,19 @@ def race(qps: list[CoopQP], contenders: list[Contender], rounds: int, warm: bool
     return {name: np.array(ts) for name, ts in times.items()}
 
 
+def alone(qps: list[CoopQP], contenders: list[Contender], passes: int, warm: bool) -> dict:
+    """Per-call seconds of each contender over the whole of `qps` by itself, back to back
+    (its code and data stay in the caches, as in a control thread that does nothing else
+    between solves), `passes` times, the contenders in a new order each pass."""
+    times: dict[str, list] = {c.name: [] for c in contenders}
+    order, shuffle = list(contenders), np.random.default_rng(2).shuffle
+    for _ in range(passes):
+        shuffle(order)
+        for c in order:
+            times[c.name].extend(race(qps, [c], 1, warm)[c.name])
+    return {name: np.array(ts) for name, ts in times.items()}
+
+
 def contenders(cold: bool = False) -> list[Contender]:
     """The kernel, the raw calls, the thin API, and the full paths of dualnet and the natives
     (`cold`: the thin API's least-norm cold start too)."""
@@ -208,10 +223,8 @@ def report(title: str, times: dict, contenders: list[Contender],
             for name in ("dualnet thin (whole call)", "dualnet thin (on buffers)"):
                 print(f"  fastest native raw call ({best}) / {name}: "
                       f"{x_ratio(interval(times[best], times[name]))}")
-    peers = [c.name for c in contenders if c.name.endswith("thin (whole call)") and
-             not c.name.startswith("dualnet") and c.failed == 0]
-    if peers:
-        peer = min(peers, key=lambda p: median(times, p))
+    peer = fastest_peer(times, contenders)
+    if peer is not None:
         if whole is not None:
             whole_goals(times, peer, *whole)
         else:
@@ -220,6 +233,32 @@ def report(title: str, times: dict, contenders: list[Contender],
     print("  dualnet full path / dualnet kernel: "
           f"{x_ratio(interval(net, times['dualnet kernel']))}; dualnet full path in all "
           f"{np.median(net) * 1e6:.2f} us")
+
+
+def fastest_peer(times: dict, contenders: list[Contender]) -> str | None:
+    """The native library whose thin whole call has the lowest median (None: none solved
+    every QP)."""
+    peers = [c.name for c in contenders if c.name.endswith("thin (whole call)") and
+             not c.name.startswith("dualnet") and c.failed == 0]
+    return min(peers, key=lambda p: median(times, p)) if peers else None
+
+
+def warm_caches(qps: list[CoopQP], passes: int, name: str, bound: float) -> None:
+    """The thin API's goal with each contender alone over the sequence (`alone`): the
+    network's kernel, thin calls and the natives' (raw `daqp.Model`, thin whole calls)."""
+    cs = [Kernel("dualnet kernel"), RAW["daqp"]()] + thin()
+    times = alone(qps, cs, passes, True)
+    print(f"\n(a, warm caches) the same periods, each contender alone over them, back to back, "
+          f"{passes} passes: its caches stay warm, as in a control thread that does nothing "
+          f"else between solves   (load {os.getloadavg()[0]:.2f} at the end)")
+    for c in cs:
+        print(row(c.name, times[c.name], c.failed))
+    peer = fastest_peer(times, cs)
+    if peer is None:
+        GOALS.append(f"  GOAL {name}: no native thin whole call solved every QP: missed")
+        print(GOALS[-1])
+        return
+    whole_goals(times, peer, name, bound)
 
 
 def whole_goals(times: dict, peer: str, name: str, bound: float) -> None:
@@ -365,6 +404,7 @@ def main() -> None:
                 square = roll_out(paper_transport(), args.periods, 1e-3, start)
                 case(f"(a) 5.1 square, k = 2, T_s = 1 ms, warm, {args.periods} periods from "
                      f"{args.start_s:g} s", square, 1, True, ("5.1 whole call, warm", 3.0))
+                warm_caches(square, 3, "5.1 whole call, warm, warm caches", 3.0)
             if "b" in only:
                 case(f"(b) 20 unrelated Puma 560 QPs, k = 1, cold, {args.repeats} passes",
                      unrelated_puma(20), args.repeats, False, ("unrelated, cold", 1.0))

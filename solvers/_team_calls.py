@@ -3,6 +3,11 @@ copied into a team's padded buffers and checked, the start state set from the hi
 the team kernel of `solvers._team_kernels` run, all in one call per period; and the same
 buffers written into a dense QP's data (DAQP's A and bounds), only where they changed.
 
+A team's own buffers and the data its call writes are views of one float64 array (the
+network's workspace B, `inputs_at`; a peer's store: J, bounds, v, then the library's data,
+`dense_at` / `sparse_at`), so that a call unboxes that array and W (numba's dispatch unboxes
+each array argument, ~0.1-0.5 us apiece with the caches a heavy solver leaves).
+
 A caller's parts come as per-arm tuples (J_i (n, m_i), bounds (m_i,)) or stacked arrays
 ((k, n, m), (k, m)); `parts[i]` is arm i's either way, so one function serves both. Faults
 are returned as codes, never raised: 8 i + kind for arm i (`SHAPE` or a kind of
@@ -21,10 +26,17 @@ import numpy as np
 from numba import njit
 
 from solvers._team_kernels import (
+    CHECKS,
     COLD,
+    INFEASIBLE,
+    PERIODS,
     PREDICT,
     STATUS,
+    TASK_DIM,
+    WIDTH,
+    arms_at,
     check_inputs,
+    inputs_at,
     layout,
     team,
     team_parallel,
@@ -74,62 +86,95 @@ def load_arms(Js, v, los, his, J, lo, hi, V, W):
 
 
 @njit(cache=True)
-def begin(J, B, W, periods):
-    """The start state from the history of `periods` solves since the last cold start: 0
+def arms(S, W, n, width, start):
+    """Views of the team's input buffers in one float64 array S from `start` (`arms_at`): J,
+    lower, upper, v; and where they end."""
+    k = W.shape[0]
+    j0, lo0, hi0, v0, end = arms_at(start, k, n, width)
+    return (S[j0:lo0].reshape((k, n, width)), S[lo0:hi0].reshape((k, width)),
+            S[hi0:v0].reshape((k, width)), S[v0:end].reshape((k, n)), end)
+
+
+@njit(cache=True)
+def buffers(B, W):
+    """The team's own input buffers in its workspace B (`inputs_at`): J, lower, upper, v."""
+    k, n, width = W.shape[0], int(B[TASK_DIM]), int(B[WIDTH])
+    start = inputs_at(k, n, W[k - 1, 0] + W[k - 1, 1], width)[0]
+    J, lo, hi, V, _ = arms(B, W, n, width, start)
+    return J, lo, hi, V
+
+
+@njit(cache=True)
+def begin(J, B, W):
+    """The start state from the history of B[PERIODS] solves since the last cold start: 0
     (lambda = 0), 1 (lambda_k, which becomes lambda_{k-1}) or more (the guarded prediction)."""
     k, n, width = J.shape
     at = layout(k, n, W[k - 1, 0] + W[k - 1, 1], width)
     y0, prev0 = at[0], at[8]
-    if periods == 0:
+    periods = B[PERIODS]
+    if periods == 0.0:
         B[y0:y0 + k * n] = 0.0
-    elif periods == 1:
+    elif periods == 1.0:
         B[prev0:prev0 + k * n] = B[y0:y0 + k * n]
-    B[PREDICT] = 1.0 if periods >= 2 else 0.0
-    B[COLD] = 1.0 if periods == 0 else 0.0
+    B[PREDICT] = 1.0 if periods >= 2.0 else 0.0
+    B[COLD] = 1.0 if periods == 0.0 else 0.0
 
 
 @njit(cache=True)
-def solve_given(Js, v, los, his, J, lo, hi, V, B, W, periods):
-    """`load_arms`, `begin` and `team` in one call: the team's status code, or -fault."""
+def ended(B):
+    """The team's status code; the history grows by this solve (restarts after infeasible)."""
+    status = int(B[STATUS])
+    B[PERIODS] = 0.0 if status == INFEASIBLE else B[PERIODS] + 1.0
+    return status
+
+
+@njit(cache=True)
+def solve_given(Js, v, los, his, B, W):
+    """`load_arms` into the team's buffers in B, `begin` and `team` in one call: the team's
+    status code, or -fault."""
+    J, lo, hi, V = buffers(B, W)
     fault = load_arms(Js, v, los, his, J, lo, hi, V, W)
     if fault != 0:
         return -fault
-    begin(J, B, W, periods)
+    begin(J, B, W)
     team(J, lo, hi, V, B, W)
-    return int(B[STATUS])
+    return ended(B)
 
 
 @njit(cache=True)
-def solve_given_parallel(Js, v, los, his, J, lo, hi, V, B, W, periods):
+def solve_given_parallel(Js, v, los, his, B, W):
     """`solve_given` with `team_parallel`."""
+    J, lo, hi, V = buffers(B, W)
     fault = load_arms(Js, v, los, his, J, lo, hi, V, W)
     if fault != 0:
         return -fault
-    begin(J, B, W, periods)
+    begin(J, B, W)
     team_parallel(J, lo, hi, V, B, W)
-    return int(B[STATUS])
+    return ended(B)
 
 
 @njit(cache=True)
-def solve_own(J, lo, hi, V, B, W, periods, check):
-    """`solve_given` on the data already in the buffers (`check`: `check_inputs` first)."""
-    fault = check_inputs(J, lo, hi, V, W) if check else 0
+def solve_own(B, W):
+    """`solve_given` on the data already in the buffers (B[CHECKS]: `check_inputs` first)."""
+    J, lo, hi, V = buffers(B, W)
+    fault = check_inputs(J, lo, hi, V, W) if B[CHECKS] != 0.0 else 0
     if fault != 0:
         return -fault
-    begin(J, B, W, periods)
+    begin(J, B, W)
     team(J, lo, hi, V, B, W)
-    return int(B[STATUS])
+    return ended(B)
 
 
 @njit(cache=True)
-def solve_own_parallel(J, lo, hi, V, B, W, periods, check):
+def solve_own_parallel(B, W):
     """`solve_own` with `team_parallel`."""
-    fault = check_inputs(J, lo, hi, V, W) if check else 0
+    J, lo, hi, V = buffers(B, W)
+    fault = check_inputs(J, lo, hi, V, W) if B[CHECKS] != 0.0 else 0
     if fault != 0:
         return -fault
-    begin(J, B, W, periods)
+    begin(J, B, W)
     team_parallel(J, lo, hi, V, B, W)
-    return int(B[STATUS])
+    return ended(B)
 
 
 @njit(cache=True)
@@ -159,8 +204,29 @@ def dense_blocks(J, lo, hi, V, W, A, bu, bl):
 
 
 @njit(cache=True)
-def dense_given(Js, v, los, his, J, lo, hi, V, W, A, bu, bl):
-    """`load_arms` then `dense_blocks`: the changed bits, or -fault."""
+def dense_at(start, kn, N):
+    """Offsets of a dense QP's data from `start` in one float64 array: A (k n, N), then bu
+    and bl (N + k n each); and their end."""
+    bu = start + kn * N
+    bl = bu + N + kn
+    return start, bu, bl, bl + N + kn
+
+
+@njit(cache=True)
+def _dense_parts(S, W, n, width):
+    """The team's buffers (from 0) and the dense QP's data after them, views of one store S."""
+    k = W.shape[0]
+    kn, N = k * n, W[k - 1, 0] + W[k - 1, 1]
+    J, lo, hi, V, end = arms(S, W, n, width, 0)
+    a0, bu0, bl0, stop = dense_at(end, kn, N)
+    return J, lo, hi, V, S[a0:bu0].reshape((kn, N)), S[bu0:bl0], S[bl0:stop]
+
+
+@njit(cache=True)
+def dense_given(Js, v, los, his, S, W, n, width):
+    """`load_arms` then `dense_blocks` on a dense team's store S: the changed bits, or
+    -fault."""
+    J, lo, hi, V, A, bu, bl = _dense_parts(S, W, n, width)
     fault = load_arms(Js, v, los, his, J, lo, hi, V, W)
     if fault != 0:
         return -fault
@@ -168,8 +234,9 @@ def dense_given(Js, v, los, his, J, lo, hi, V, W, A, bu, bl):
 
 
 @njit(cache=True)
-def dense_own(J, lo, hi, V, W, A, bu, bl):
+def dense_own(S, W, n, width):
     """`dense_given` on the data already in the buffers."""
+    J, lo, hi, V, A, bu, bl = _dense_parts(S, W, n, width)
     fault = check_inputs(J, lo, hi, V, W)
     if fault != 0:
         return -fault
@@ -205,8 +272,28 @@ def sparse_blocks(J, lo, hi, V, W, Ax, rhs, negated):
 
 
 @njit(cache=True)
-def sparse_given(Js, v, los, his, J, lo, hi, V, W, Ax, rhs, negated):
-    """`load_arms` then `sparse_blocks`: 0, or -fault."""
+def sparse_at(start, kn, N, n, negated):
+    """Offsets of a sparse QP's data from `start` in one float64 array: Ax (`sparse_blocks`'
+    N (n + 1) values, or N (n + 2) negated), then rhs (2 (k n + N), or k n + 2 N); and their
+    end."""
+    rhs = start + N * (n + 2 if negated else n + 1)
+    return start, rhs, rhs + (kn + 2 * N if negated else 2 * (kn + N))
+
+
+@njit(cache=True)
+def _sparse_parts(S, W, n, width, negated):
+    """The team's buffers (from 0) and the sparse QP's data after them, views of one store
+    S."""
+    k = W.shape[0]
+    J, lo, hi, V, end = arms(S, W, n, width, 0)
+    ax0, rhs0, stop = sparse_at(end, k * n, W[k - 1, 0] + W[k - 1, 1], n, negated)
+    return J, lo, hi, V, S[ax0:rhs0], S[rhs0:stop]
+
+
+@njit(cache=True)
+def sparse_given(Js, v, los, his, S, W, n, width, negated):
+    """`load_arms` then `sparse_blocks` on a sparse team's store S: 0, or -fault."""
+    J, lo, hi, V, Ax, rhs = _sparse_parts(S, W, n, width, negated)
     fault = load_arms(Js, v, los, his, J, lo, hi, V, W)
     if fault != 0:
         return -fault
@@ -215,8 +302,9 @@ def sparse_given(Js, v, los, his, J, lo, hi, V, W, Ax, rhs, negated):
 
 
 @njit(cache=True)
-def sparse_own(J, lo, hi, V, W, Ax, rhs, negated):
+def sparse_own(S, W, n, width, negated):
     """`sparse_given` on the data already in the buffers."""
+    J, lo, hi, V, Ax, rhs = _sparse_parts(S, W, n, width, negated)
     fault = check_inputs(J, lo, hi, V, W)
     if fault != 0:
         return -fault

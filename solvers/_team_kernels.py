@@ -6,10 +6,11 @@ J = 0 and bounds [0, 0], so its output is exactly 0 and it adds exactly 0 to eve
 trajectory is the unpadded module's). The per-shape workspace is two buffers, so numba's
 dispatch unboxes few arrays:
 
-- ``B`` (float64, 1-D): the header (`TOL` .. `X_SUM`), then lambda (k n), x (sum m_i), mu
+- ``B`` (float64, 1-D): the header (`TOL` .. `CHECKS`), then lambda (k n), x (sum m_i), mu
   (sum m_i), per-module iterations, codes, wall times and network times, then the scratch
   (lambda_{k-1} (k n) and theta (k m_max)). Everything up to the scratch is the team's answer:
-  one copy of that block is the read-out.
+  one copy of that block is the read-out. A thin API's workspace also holds the team's input
+  buffers after the scratch (`inputs_at`).
 - ``W`` (int64, (k, 4)): m_i, the offset of arm i in x, and a timespec for arm i's clock reads.
 
 Latency is measured, not modelled: with ``B[MEASURE]`` set, the kernel reads CLOCK_MONOTONIC
@@ -81,7 +82,10 @@ COLD, LEAST_NORM = 14, 15
 #: The sum of x's entries in order (finite exactly when `solvers.base`'s finiteness test of x
 #: passes): a reader checks the answer from one header entry.
 X_SUM = 16
-HEAD = 17
+#: The thin API's own state (`solvers._team_calls.solve_own`): the team's shape (task dimension
+#: n, m_max), the solves since its last cold start, and whether to check its buffers first.
+TASK_DIM, WIDTH, PERIODS, CHECKS = 17, 18, 19, 20
+HEAD = 21
 
 # clock_gettime(clockid, struct timespec *) from the C library, linked by name (so the compiled
 # kernels can be cached, which a ctypes function pointer would prevent); the pointer is passed
@@ -141,6 +145,22 @@ def layout(k, n, size, width):
     prev = end
     theta = prev + k * n
     return y, x, z, its, codes, times, teps, end, prev, theta, theta + k * width
+
+
+@njit(cache=True)
+def arms_at(start, k, n, width):
+    """Offsets of a team's input buffers from `start` in one float64 array: J (k, n, m_max),
+    lower and upper (k, m_max), v (k, n), and their end."""
+    lo = start + k * n * width
+    hi = lo + k * width
+    v = hi + k * width
+    return start, lo, hi, v, v + k * n
+
+
+@njit(cache=True)
+def inputs_at(k, n, size, width):
+    """`arms_at` in a workspace made with `inputs`: after B's end."""
+    return arms_at(layout(k, n, size, width)[-1], k, n, width)
 
 
 @njit(cache=True)
@@ -308,11 +328,15 @@ def check_inputs(J, lo, hi, V, W):
     return 0
 
 
-def workspace(ms: tuple[int, ...], n: int) -> tuple[np.ndarray, np.ndarray, tuple]:
-    """(B, W, offsets) for a team of arms with ms joints and task dimension n."""
+def workspace(ms: tuple[int, ...], n: int,
+              inputs: bool = False) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """(B, W, offsets) for a team of arms with ms joints and task dimension n; `inputs`: B also
+    holds the team's input buffers (`inputs_at`), so that one array carries a thin call's
+    data (numba's dispatch unboxes each array argument: ~0.1-0.5 us apiece)."""
     k, size, width = len(ms), sum(ms), max(ms)
     at = layout(k, n, size, width)
-    B = np.zeros(at[-1])
+    B = np.zeros(inputs_at(k, n, size, width)[-1] if inputs else at[-1])
+    B[TASK_DIM], B[WIDTH] = n, width
     W = np.zeros((k, 4), dtype=np.int64)
     W[:, 0] = ms
     W[:, 1] = np.cumsum((0,) + tuple(ms))[:-1]

@@ -13,8 +13,10 @@
 
 `solve` is one compiled call (`solvers._team_calls`): it copies them into the object's own
 buffers (`J`, `v`, `lower`, `upper`, padded to m_max = max m_i: a padded joint has J = 0 and
-bounds [0, 0]), checks them, sets the start state, runs the team and returns x (sum m_i,), a
-view of the object's buffer that the next solve overwrites. Per-arm float64 arrays (any
+bounds [0, 0]; views of one float64 array with the rest of the call's data, the network's
+workspace B or a peer's `store`, so that its call unboxes two arrays), checks them, sets
+the start state, runs the team and returns x (sum m_i,), a view of the object's buffer that
+the next solve overwrites. Per-arm float64 arrays (any
 layout, in a list or tuple) go straight into the compiled call (numba's dispatch on their
 exact types, compiled once per team size and kind of input); stacked arrays and other
 input (lists of numbers, integer arrays) are converted and copied in Python first. A
@@ -85,22 +87,64 @@ class TeamBuffers:
 
     #: The compiled call `load` makes on the buffers' own data (each team sets its own).
     own_call: CPUDispatcher | None = None
+    #: The library's data after the input buffers in `store`: None (none), "dense" (A, bu,
+    #: bl: `solvers._team_calls.dense_at`) or "sparse" (Ax, rhs: `sparse_at`; `negated`:
+    #: Clarabel's layout).
+    parts: str | None = None
+    negated = False
 
     def __init__(self, ms: Sequence[int], n: int) -> None:
         self.ms, self.n, self.k = tuple(int(m) for m in ms), int(n), len(ms)
         if self.k < 1 or self.n < 1 or min(self.ms) < self.n:
             raise ValueError(f"a team needs k >= 1 arms with m_i >= n >= 1 joints, got "
                              f"ms = {self.ms}, n = {self.n}.")
-        width = max(self.ms)
         self.uniform = len(set(self.ms)) == 1
-        self.J = np.zeros((self.k, self.n, width))
-        self.v = np.zeros((self.k, self.n))
-        self.lower, self.upper = np.zeros((self.k, width)), np.zeros((self.k, width))
+        self.J, self.v, self.lower, self.upper = self._buffers(max(self.ms))
         self._vshape = (self.n,)
         self._Jv = [self.J[i, :, :m] for i, m in enumerate(self.ms)]
         self._lov = [self.lower[i, :m] for i, m in enumerate(self.ms)]
         self._hiv = [self.upper[i, :m] for i, m in enumerate(self.ms)]
         self._ready = False  # whether `given` has compiled (and closed) this team's call
+
+    def _buffers(self, width: int) -> tuple[np.ndarray, ...]:
+        """J (k, n, m_max), v (k, n), lower and upper (k, m_max): views of one float64 array
+        `store` that also holds the library's own arrays after them (`_store_size`), so that
+        a compiled call on all of them unboxes one array (numba's dispatch unboxes each
+        array argument: ~0.1-0.5 us apiece)."""
+        self.width = width
+        offsets = team.arms_at(0, self.k, self.n, width)
+        self.store = np.zeros(self._store_size(offsets[-1]))
+        return self._views(self.store, offsets)
+
+    def _views(self, S: np.ndarray, offsets: tuple) -> tuple[np.ndarray, ...]:
+        """J, v, lower, upper as views of S at `offsets` (`arms_at`)."""
+        j, lo, hi, v, end = offsets
+        k, n, width = self.k, self.n, self.width
+        return (S[j:lo].reshape(k, n, width), S[v:end].reshape(k, n),
+                S[lo:hi].reshape(k, width), S[hi:v].reshape(k, width))
+
+    def _store_size(self, end: int) -> int:
+        """The store's size, its input buffers ending at `end`, with the library's data after
+        them (`parts`)."""
+        kn, N = self.k * self.n, sum(self.ms)
+        if self.parts == "dense":
+            return calls.dense_at(end, kn, N)[-1]
+        if self.parts == "sparse":
+            return calls.sparse_at(end, kn, N, self.n, self.negated)[-1]
+        return end
+
+    def _library_parts(self) -> tuple[np.ndarray, ...]:
+        """The library's data in the store, after the input buffers: A (k n, N), bu, bl
+        (dense), or Ax, rhs (sparse); and the compiled calls' arguments on the store."""
+        kn, N, S = self.k * self.n, sum(self.ms), self.store
+        end = team.arms_at(0, self.k, self.n, self.width)[-1]
+        if self.parts == "dense":
+            self._rest = (S, self.W, self.n, self.width)
+            a, bu, bl, stop = calls.dense_at(end, kn, N)
+            return S[a:bu].reshape(kn, N), S[bu:bl], S[bl:stop]
+        self._rest = (S, self.W, self.n, self.width, self.negated)
+        ax, rhs, stop = calls.sparse_at(end, kn, N, self.n, self.negated)
+        return S[ax:rhs], S[rhs:stop]
 
     arm_J = property(lambda self: tuple(self._Jv), doc="arm i's J_i (n, m_i): a buffer view")
     arm_lower = property(lambda self: tuple(self._lov), doc="arm i's lower bounds: a view")
@@ -207,42 +251,49 @@ class NetworkTeam(TeamBuffers):
                  step: float | None = None, rk4: bool = False, latency: bool = False,
                  time_limit_s: float | None = None, threads: int | None = None,
                  check: bool = True, cold_start: str = "zero") -> None:
-        super().__init__(ms, n)
+        super().__init__(ms, n)  # its buffers in the workspace (`_buffers`)
         check_choice("NetworkTeam", "cold_start", cold_start, COLD_STARTS)
-        self.B, self.W, at = team.workspace(self.ms, self.n)
-        y, x, z, its, codes, times, teps, self.end, prev, _, _ = at
+        y, x, z, its, codes, times, teps, self.end, prev, _, _ = self.at
         self._lam, self._x, self._mu = self.B[y:x], self.B[x:z], self.B[z:its]
         self._prev = self.B[prev:prev + self.k * self.n]
-        self.at, self.threads, self.checks = at, threads, check
+        self.threads = threads
         B = self.B
         B[team.TOL], B[team.GAP_TOL] = tol, tol / self.k
         B[team.STEP], B[team.MAX_ITER_SLOT] = step or 0.0, max_iter
         B[team.BUDGET], B[team.RK4] = budget_time_eps or 0.0, float(rk4)
         B[team.MEASURE] = float(latency)
         B[team.LEAST_NORM] = float(cold_start == "least-norm")
+        B[team.CHECKS] = float(check)
         self.limit(time_limit_s)
         self.kernel = team.team if threads is None else team.team_parallel
+        self.own_call = calls.solve_own if threads is None else calls.solve_own_parallel
         self._given = calls.solve_given if threads is None else calls.solve_given_parallel
-        self._rest = (self.J, self.lower, self.upper, self.v, self.B, self.W)
-        self.periods = 0
+        self._rest = (B, self.W)  # the compiled calls' workspace: every buffer is in B
+
+    def _buffers(self, width: int) -> tuple[np.ndarray, ...]:
+        """The workspace (B holding the input buffers, W) and J, v, lower, upper as views of
+        B: a thin call unboxes two arrays (`solvers._team_calls.buffers`)."""
+        self.width = width
+        self.B, self.W, self.at = team.workspace(self.ms, self.n, inputs=True)
+        return self._views(self.B, team.inputs_at(self.k, self.n, sum(self.ms), width))
 
     def _call(self, *args: np.ndarray) -> None:
         """The team kernel alone on (J, lower, upper, v, B, W) (its compiled entry)."""
         self._call = compiled(self.kernel, args)  # once: then the entry itself
         self._call(*args)
 
-    def _own(self, *args: Any) -> int:
-        own = calls.solve_own if self.threads is None else calls.solve_own_parallel
-        self._own = compiled(own, args)  # once: then the entry itself
-        return self._own(*args)
-
     def limit(self, seconds: float | None) -> None:
         """The time limit of each solve (None: none)."""
         self.B[team.LIMIT] = seconds or 0.0
 
+    @property
+    def periods(self) -> int:
+        """Solves since the last cold start (the history the start state is made from)."""
+        return int(self.B[team.PERIODS])
+
     def reset(self) -> None:
         """Forget the history: the next solve starts cold (lambda = 0)."""
-        self.periods = 0
+        self.B[team.PERIODS] = 0.0
 
     def start_from(self, y: Any, y_prev: Any, predict: bool) -> None:
         """The start state of the kernel alone (`solvers.dualnet`): lambda = y, and with
@@ -265,18 +316,12 @@ class NetworkTeam(TeamBuffers):
         """x of QP (5) for this period's data (None: the buffers as they are)."""
         if self.threads is not None:
             numba.set_num_threads(self.threads)
-        code = None
         if J is not None:
-            J, lower, upper = _seq(J), _seq(lower), _seq(upper)
-            code = self.given(self._given, J, v, lower, upper, self._rest + (self.periods,))
-            if code is None:  # stacked, or not float64 arrays: copied in Python
-                self.copy_in(J, v, lower, upper)
-        if code is None:
-            code = self._own(self.J, self.lower, self.upper, self.v, self.B, self.W,
-                             self.periods, self.checks)
+            self.load(self._given, J, v, lower, upper)
+            return self._x
+        code = self._own(*self._rest)  # `load` without its checks of the caller's input
         if code < 0:
             self.fault(code, J, v, lower, upper)
-        self.periods = 0 if code == team.INFEASIBLE else self.periods + 1
         return self._x
 
     @property
@@ -337,21 +382,20 @@ class DaqpTeam(TeamBuffers):
     settings: DAQP's own (default primal_tol = dual_tol = tol).
     """
 
-    own_call = calls.dense_own
+    own_call, parts = calls.dense_own, "dense"
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  **settings: Any) -> None:
         super().__init__(ms, n)
         N, kn = sum(self.ms), self.k * self.n
         self.N = N
-        self.H, self.f, self.A = np.eye(N), np.zeros(N), np.zeros((kn, N))
-        self.bu, self.bl = np.zeros(N + kn), np.zeros(N + kn)
+        self.H, self.f = np.eye(N), np.zeros(N)
         self.sense = np.zeros(N + kn, dtype=np.int32)
         self.sense[N:] = 5
         self.model = daqp.Model()
         self.model.settings = {"primal_tol": tol, "dual_tol": tol, **settings}
-        W = team.workspace(self.ms, self.n)[1]
-        self._rest = (self.J, self.lower, self.upper, self.v, W, self.A, self.bu, self.bl)
+        self.W = team.workspace(self.ms, self.n)[1]
+        self.A, self.bu, self.bl = self._library_parts()  # and `_rest`
         self._set, self._cold = False, True
         self.x, self.lam, self.mu = np.zeros(N), np.zeros(kn), np.zeros(N)
         self.flag, self.iterations = 0, 0

@@ -70,6 +70,14 @@ class _PeerTeam(TeamBuffers):
         self.solve_time = self.runtime = math.nan  # the library's own; update + solve, wall
         self._history: list[tuple[np.ndarray, np.ndarray]] = []  # (x, y): before, last
 
+    def matrix(self) -> sp.csc_matrix:
+        """A sparse peer's A with this period's values (a copy of the store's Ax) on
+        `CoopQP.csc`'s pattern."""
+        indices, indptr, shape = csc_pattern(self.n, self.ms, (1.0, -1.0) if self.negated
+                                             else (1.0,))
+        return sp.csc_matrix((self.Ax.copy(), np.array(indices), np.array(indptr)),
+                             shape=shape)
+
     def reset(self) -> None:
         """Forget the history: the next solve starts cold."""
         self._history = []
@@ -104,16 +112,13 @@ class OsqpTeam(_PeerTeam):
     (the wrapper's, `solvers.osqp_`)."""
 
     solver_name = "osqp"
-    own_call = calls.sparse_own
+    own_call, parts = calls.sparse_own, "sparse"
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  time_limit_s: float | None = None, **options: Any) -> None:
         super().__init__(ms, n, tol, time_limit_s, options)
-        indices, indptr, shape = csc_pattern(self.n, self.ms, (1.0,))
-        self.Ax, self.rhs = np.zeros(indices.size), np.zeros(2 * (self.kn + self.N))
+        self.Ax, self.rhs = self._library_parts()  # and `_rest`
         self.l, self.u = self.rhs[:self.kn + self.N], self.rhs[self.kn + self.N:]
-        self._A = sp.csc_matrix((self.Ax, np.array(indices), np.array(indptr)), shape=shape)
-        self._rest = (self.J, self.lower, self.upper, self.v, self.W, self.Ax, self.rhs, False)
         self.solver: osqp.OSQP | None = None
 
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
@@ -127,7 +132,7 @@ class OsqpTeam(_PeerTeam):
         if self.solver is None:
             self.solver = osqp.OSQP()
             self.solver.setup(sp.identity(self.N, format="csc"), np.zeros(self.N),
-                              self._A.copy(), self.l, self.u, **self.wrapper.settings)
+                              self.matrix(), self.l, self.u, **self.wrapper.settings)
         else:
             self.solver.update(Ax=self.Ax, l=self.l, u=self.u)
         self.solver.warm_start(x=x0, y=y0)
@@ -146,14 +151,12 @@ class ProxqpTeam(_PeerTeam):
     (ProxQP has no time limit); options: ProxQP's settings (the wrapper's)."""
 
     solver_name = "proxsuite"
-    own_call = calls.dense_own
+    own_call, parts = calls.dense_own, "dense"
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  time_limit_s: float | None = None, **options: Any) -> None:
         super().__init__(ms, n, tol, time_limit_s, options)
-        N, kn = self.N, self.kn
-        self.A, self.bu, self.bl = np.zeros((kn, N)), np.zeros(N + kn), np.zeros(N + kn)
-        self._rest = (self.J, self.lower, self.upper, self.v, self.W, self.A, self.bu, self.bl)
+        self.A, self.bu, self.bl = self._library_parts()  # and `_rest`
         self.qp: Any = None
 
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
@@ -194,14 +197,12 @@ class ClarabelTeam(_PeerTeam):
     Clarabel's settings (the wrapper's)."""
 
     solver_name = "clarabel"
-    own_call = calls.sparse_own
+    own_call, parts, negated = calls.sparse_own, "sparse", True
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  time_limit_s: float | None = None, **options: Any) -> None:
         super().__init__(ms, n, tol, time_limit_s, options)
-        self._pattern = csc_pattern(self.n, self.ms, (1.0, -1.0))
-        self.Ax, self.rhs = np.zeros(self._pattern[0].size), np.zeros(self.kn + 2 * self.N)
-        self._rest = (self.J, self.lower, self.upper, self.v, self.W, self.Ax, self.rhs, True)
+        self.Ax, self.rhs = self._library_parts()  # and `_rest`
         self.solver: Any = None
 
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
@@ -210,12 +211,9 @@ class ClarabelTeam(_PeerTeam):
         self.load(calls.sparse_given, J, v, lower, upper)
         t0 = time.perf_counter()
         if self.solver is None or not self.solver.is_data_update_allowed():
-            indices, indptr, shape = self._pattern
-            A = sp.csc_matrix((self.Ax.copy(), np.array(indices), np.array(indptr)),
-                              shape=shape)
             cones = [clarabel.ZeroConeT(self.kn), clarabel.NonnegativeConeT(2 * self.N)]
             self.solver = clarabel.DefaultSolver(sp.identity(self.N, format="csc"),
-                                                 np.zeros(self.N), A, self.rhs, cones,
+                                                 np.zeros(self.N), self.matrix(), self.rhs, cones,
                                                  self.wrapper.settings)
         else:
             self.solver.update(A=self.Ax, b=self.rhs)

@@ -258,3 +258,36 @@ def test_least_norm_cold_start_through_the_thin_api():
         least.reset()
     with pytest.raises(ValueError, match="NetworkTeam cold_start must be one of"):
         NetworkTeam((7, 7), cold_start="lstsq")
+
+
+def _span(a: np.ndarray) -> tuple[int, int]:
+    """The byte range [start, end) of a contiguous array's data."""
+    start = a.__array_interface__["data"][0]
+    return start, start + a.nbytes
+
+
+@pytest.mark.parametrize("team_class", ["network", "daqp", "osqp", "proxsuite", "clarabel"])
+def test_a_teams_buffers_are_disjoint_parts_of_one_array(team_class):
+    """Every array a team's compiled call reads or writes (its input buffers, the network's
+    answer block and scratch, a peer library's data) is a part of one float64 array, and no
+    two overlap: the call unboxes that array and W alone (input buffers placed one entry
+    early, over the network's scratch, fail here)."""
+    from solvers import _team_kernels as team
+    from solvers.team_peers import ClarabelTeam, OsqpTeam, ProxqpTeam
+
+    make = {"network": NetworkTeam, "daqp": DaqpTeam, "osqp": OsqpTeam,
+            "proxsuite": ProxqpTeam, "clarabel": ClarabelTeam}[team_class]
+    t = make((6, 7, 6))
+    parts = [t.J, t.v, t.lower, t.upper]
+    if team_class == "network":
+        whole = t.B
+        parts.append(t.B[:team.layout(t.k, t.n, sum(t.ms), max(t.ms))[-1]])
+    else:
+        whole = t.store
+        parts += [t.A, t.bu, t.bl] if hasattr(t, "A") else [t.Ax, t.rhs]
+    assert all(p.base is whole or p.base is whole.base for p in parts)
+    lo, hi = _span(whole)
+    spans = sorted(_span(p) for p in parts)
+    assert spans[0][0] == lo and spans[-1][1] == hi  # the parts fill it from end to end
+    assert all(a[1] == b[0] for a, b in zip(spans, spans[1:], strict=False))  # no gap, no overlap
+    assert t._rest[0] is whole and sum(isinstance(a, np.ndarray) for a in t._rest) == 2
