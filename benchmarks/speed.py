@@ -30,8 +30,8 @@ serial kernel on two workspaces at once, one per thread: what this machine gives
 doing independent serial work, the ceiling of any parallel speed-up here.
 
 Cases: (a) the 5.1 square (both Puma 560 as one team, k = 2) at T_s = 1 ms, warm, along the
-trajectory, in the race and again with each contender alone over the periods (back to back,
-its caches warm: a control thread doing nothing else between solves); (b) 20 unrelated
+trajectory, in the race and again in turns of 100 periods back to back (each contender's
+caches warm: a control thread doing nothing else between solves); (b) 20 unrelated
 well-conditioned one-arm Puma 560 QPs, cold; (c) a random team of
 k = 64 six-joint arms, warm along its path; (d) k = 1024 random 7-joint arms, warm, preset mid,
 against the peers that fit (sparse OSQP, Clarabel). --scale: the team call against k (serial,
@@ -150,10 +150,14 @@ def unrelated_puma(count: int) -> list[CoopQP]:
     return out
 
 
-def race(qps: list[CoopQP], contenders: list[Contender], rounds: int, warm: bool) -> dict:
-    """Per-call seconds of each contender, QP by QP in turn (in a new random order for each
-    QP: the call right after a heavy solver's pays for the caches it left), `rounds` passes
-    over `qps`."""
+def race(qps: list[CoopQP], contenders: list[Contender], rounds: int, warm: bool,
+         block: int = 1) -> dict:
+    """Per-call seconds of each contender, `rounds` passes over `qps`, taking turns block by
+    block in a new random order for each block: with `block` 1, QP by QP (the call right after
+    a heavy solver's pays for the caches it left: a loop with other work between solves);
+    with more, each contender solves `block` consecutive QPs back to back in its turn (its
+    code and data stay in the caches: a control thread doing nothing else between solves),
+    while the turns still spread the machine's changes of speed over all of them."""
     times = {c.name: [] for c in contenders}
     for c in contenders:
         c.reset()
@@ -164,27 +168,15 @@ def race(qps: list[CoopQP], contenders: list[Contender], rounds: int, warm: bool
     for _ in range(rounds):
         for c in contenders:
             c.reset()
-        for qp in qps:
-            shuffle(order)  # a new order per QP: no contender always runs after a heavy one
+        for first in range(0, len(qps), block):
+            shuffle(order)  # a new order per block: no contender always runs after a heavy one
             for c in order:
-                c.load(qp, warm)
-                t0 = time.perf_counter()
-                c.call()
-                times[c.name].append(time.perf_counter() - t0)
-                c.keep()
-    return {name: np.array(ts) for name, ts in times.items()}
-
-
-def alone(qps: list[CoopQP], contenders: list[Contender], passes: int, warm: bool) -> dict:
-    """Per-call seconds of each contender over the whole of `qps` by itself, back to back
-    (its code and data stay in the caches, as in a control thread that does nothing else
-    between solves), `passes` times, the contenders in a new order each pass."""
-    times: dict[str, list] = {c.name: [] for c in contenders}
-    order, shuffle = list(contenders), np.random.default_rng(2).shuffle
-    for _ in range(passes):
-        shuffle(order)
-        for c in order:
-            times[c.name].extend(race(qps, [c], 1, warm)[c.name])
+                for qp in qps[first:first + block]:
+                    c.load(qp, warm)
+                    t0 = time.perf_counter()
+                    c.call()
+                    times[c.name].append(time.perf_counter() - t0)
+                    c.keep()
     return {name: np.array(ts) for name, ts in times.items()}
 
 
@@ -243,14 +235,19 @@ def fastest_peer(times: dict, contenders: list[Contender]) -> str | None:
     return min(peers, key=lambda p: median(times, p)) if peers else None
 
 
+#: Periods a contender solves back to back in its turn in the warm-cache protocol.
+WARM_BLOCK = 100
+
+
 def warm_caches(qps: list[CoopQP], passes: int, name: str, bound: float) -> None:
-    """The thin API's goal with each contender alone over the sequence (`alone`): the
+    """The thin API's goal with warm caches (`race` in blocks of `WARM_BLOCK` periods): the
     network's kernel, thin calls and the natives' (raw `daqp.Model`, thin whole calls)."""
     cs = [Kernel("dualnet kernel"), RAW["daqp"]()] + thin()
-    times = alone(qps, cs, passes, True)
-    print(f"\n(a, warm caches) the same periods, each contender alone over them, back to back, "
-          f"{passes} passes: its caches stay warm, as in a control thread that does nothing "
-          f"else between solves   (load {os.getloadavg()[0]:.2f} at the end)")
+    times = race(qps, cs, passes, True, block=WARM_BLOCK)
+    print(f"\n(a, warm caches) the same periods, {passes} passes, each contender solving "
+          f"{WARM_BLOCK} periods back to back in its turn: its caches stay warm, as in a "
+          f"control thread that does nothing else between solves   (load "
+          f"{os.getloadavg()[0]:.2f} at the end)")
     for c in cs:
         print(row(c.name, times[c.name], c.failed))
     peer = fastest_peer(times, cs)
