@@ -14,16 +14,15 @@
 `solve` is one compiled call (`solvers._team_calls`): it copies them into the object's own
 buffers (`J`, `v`, `lower`, `upper`, padded to m_max = max m_i: a padded joint has J = 0 and
 bounds [0, 0]; views of one float64 array with the rest of the call's data, the network's
-workspace B or a peer's `store`, so that its call unboxes two arrays), checks them, sets
-the start state, runs the team and returns x (sum m_i,), a view of the object's buffer that
-the next solve overwrites. Per-arm float64 arrays (any
-layout, in a list or tuple) go straight into the compiled call (numba's dispatch on their
-exact types, compiled once per team size and kind of input); stacked arrays and other
-input (lists of numbers, integer arrays) are converted and copied in Python first. A
-controller may also write into those buffers itself and call `solve()` with no arguments:
-`arm_J[i]`, `arm_lower[i]`, `arm_upper[i]` are arm i's unpadded views (write a Jacobian
-straight into one with numpy's `out=`), `v` its task rows; that is the cheapest whole call
-(no caller's array crosses into the compiled call).
+workspace B or a peer's `store`, so that its call unboxes two arrays), checks them, sets the
+start state, runs the team and returns x (sum m_i,), a view of the object's buffer that the
+next solve overwrites. Per-arm float64 arrays (any layout, in a list or tuple) go straight into
+the compiled call (numba's dispatch on their exact types, compiled once per team size and kind
+of input); stacked arrays and other input (lists of numbers, integer arrays) are converted and
+copied in Python first. A controller may also write into those buffers itself and call
+`solve()` with no arguments: `arm_J[i]`, `arm_lower[i]`, `arm_upper[i]` are arm i's unpadded
+views (write a Jacobian straight into one with numpy's `out=`), `v` its task rows; that is the
+cheapest whole call (no caller's array crosses into the compiled call).
 Bad input (a wrong shape, NaN or inf, lower > upper) is one ValueError sentence, raised before
 the solver runs: the history is left as it was (a wrong shape copies nothing; data with NaN
 stays in the buffers until the next one is copied in).
