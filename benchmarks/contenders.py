@@ -130,7 +130,7 @@ class Thin(Contender):
     """The whole call through the thin controller API (`solvers.team_api`): J_i, v, bounds
     copied in from the QP's own per-arm arrays, checked, solved, from the team's own warm
     history (`buffers`: the data already written into the team's buffers, untimed, as the raw
-    calls get their input)."""
+    calls get their input, and the cheapest call on them, `NetworkTeam.step`)."""
 
     raw = True
 
@@ -154,7 +154,10 @@ class Thin(Contender):
             self.args = ()
 
     def call(self) -> None:
-        self.team.solve(*self.args)
+        if self.buffers:  # the cheapest whole call on buffers (`NetworkTeam.step`)
+            self.team.step()
+        else:
+            self.team.solve(*self.args)
 
     def keep(self) -> None:
         self.failed += self.team.status != "optimal"

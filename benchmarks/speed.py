@@ -17,7 +17,7 @@ for ratios). The contenders are in benchmarks/contenders.py:
 - the thin controller API (`solvers.team_api`, `solvers.team_peers`): the whole call a
   controller makes, its data copied in from per-arm arrays, checked, solved (NetworkTeam,
   DaqpTeam, OsqpTeam, ProxqpTeam, ClarabelTeam), and the network's on data already in its
-  buffers (as the raw calls get theirs); in cold cases also the network's
+  buffers (as the raw calls get theirs: `NetworkTeam.step()`); in cold cases also the network's
   whole call with cold_start="least-norm" (each module from the dual of the least-norm answer,
   as DAQP starts cold from its equalities; the default starts from lambda = 0);
 - full path against full path: `solvers.make(name, preset).solve(qp, warm)`.

@@ -26,6 +26,9 @@ import numpy as np
 from numba import njit
 
 from solvers._team_kernels import (
+    BAD_BOUND,
+    BAD_J,
+    BAD_V,
     CHECKS,
     COLD,
     INFEASIBLE,
@@ -175,6 +178,46 @@ def solve_own_parallel(B, W):
     begin(J, B, W)
     team_parallel(J, lo, hi, V, B, W)
     return ended(B)
+
+
+@njit(cache=True)
+def fault_words(kind):
+    """The words before and after the arm's index in the sentence of a `check_inputs` fault
+    kind (the one place of these sentences: `step_own` raises them, `solvers.team_api`
+    formats them)."""
+    if kind == BAD_J:
+        return "J_", " has NaN or inf entries"
+    if kind == BAD_V:
+        return "v for arm ", " has NaN or inf entries"
+    if kind == BAD_BOUND:
+        return "the bounds of arm ", " have NaN or inf entries"
+    return "lower > upper for arm ", ""
+
+
+@njit(cache=True)
+def _raised(code):
+    """A status code (>= 0) as it is; a fault's ValueError sentence raised (code: -(8 i +
+    kind))."""
+    if code < 0:
+        i, kind = divmod(-code, 8)
+        head, tail = fault_words(kind)
+        raise ValueError(head + str(i) + tail + "; the team was not solved.")
+    return code
+
+
+@njit(cache=True)
+def step_own(B, W):
+    """`solve_own` as the whole call of a controller that writes the buffers itself: its
+    status code, bad data raising its sentence here, so the call from Python is this compiled
+    call alone. The answer stays in B (returning x, even as the caller's own array handed
+    back, cost ~2 us a call with the caches a controller's other work leaves)."""
+    return _raised(solve_own(B, W))
+
+
+@njit(cache=True)
+def step_own_parallel(B, W):
+    """`step_own` with `team_parallel`."""
+    return _raised(solve_own_parallel(B, W))
 
 
 @njit(cache=True)

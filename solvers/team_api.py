@@ -4,6 +4,7 @@
 
     net = NetworkTeam(ms=(6, 6), n=3, tol=1e-6)     # once per team shape (k = 2 arms here)
     x = net.solve(J, v, lower, upper)               # every period: one compiled call
+    net.step(); net.x                               # or: on data written into its buffers
     net.lam, net.status, net.iterations             # lambda_i stacked, status word, steps
     res = net.result()                              # lazy: one copy now, the rest on access
 
@@ -20,9 +21,11 @@ next solve overwrites. Per-arm float64 arrays (any layout, in a list or tuple) g
 the compiled call (numba's dispatch on their exact types, compiled once per team size and kind
 of input); stacked arrays and other input (lists of numbers, integer arrays) are converted and
 copied in Python first. A controller may also write into those buffers itself and call
-`solve()` with no arguments: `arm_J[i]`, `arm_lower[i]`, `arm_upper[i]` are arm i's unpadded
-views (write a Jacobian straight into one with numpy's `out=`), `v` its task rows; that is the
-cheapest whole call (no caller's array crosses into the compiled call).
+`solve()` with no arguments, or `step()` (the same call, returning the status code with the
+answer left in `x`; from the second call on the compiled call itself, no Python in between):
+`arm_J[i]`, `arm_lower[i]`, `arm_upper[i]` are arm i's unpadded views (write a Jacobian
+straight into one with numpy's `out=`), `v` its task rows; that is the cheapest whole call (no
+caller's array crosses into the compiled call).
 Bad input (a wrong shape, NaN or inf, lower > upper) is one ValueError sentence, raised before
 the solver runs: the history is left as it was (a wrong shape copies nothing; data with NaN
 stays in the buffers until the next one is copied in).
@@ -36,6 +39,7 @@ DAQP's equalities alone). After an infeasible answer the next solve is cold too.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -56,9 +60,6 @@ __all__ = ["COLD_STARTS", "DaqpTeam", "NetworkTeam", "STATUS_NAMES", "TeamResult
 STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
 #: How a cold solve starts: lambda = 0 (the paper's network from rest), or the least-norm dual.
 COLD_STARTS = ("zero", "least-norm")
-_FAULTS = {team.BAD_J: "J_{i} has NaN or inf entries", team.BAD_V: "v for arm {i} has NaN or "
-           "inf entries", team.BAD_BOUND: "the bounds of arm {i} have NaN or inf entries",
-           team.CROSSED: "lower > upper for arm {i}"}
 _DAQP_STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -4: "max_iter", -7: "time_limit"}
 
 
@@ -229,7 +230,8 @@ class TeamBuffers:
             self.copy_in(J, v, lower, upper)  # raises: it names the part
             raise ValueError("the team's input does not fit its shape; the team was not "
                              "solved.")
-        raise ValueError(_FAULTS[kind].format(i=i) + "; the team was not solved.")
+        head, tail = calls.fault_words(kind)
+        raise ValueError(f"{head}{i}{tail}; the team was not solved.")
 
 
 class NetworkTeam(TeamBuffers):
@@ -313,14 +315,37 @@ class NetworkTeam(TeamBuffers):
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
+        if J is None:
+            self.step()
+            return self._x
         if self.threads is not None:
             numba.set_num_threads(self.threads)
-        if J is not None:
-            self.load(self._given, J, v, lower, upper)
-            return self._x
-        code = self._own(*self._rest)  # `load` without its checks of the caller's input
-        if code < 0:
-            self.fault(code, J, v, lower, upper)
+        self.load(self._given, J, v, lower, upper)
+        return self._x
+
+    def step(self) -> int:
+        """`solve()` on the buffers as they are, its answer left in them (`x`, `lam`): the
+        status code (`STATUS_NAMES[code]`; 0 optimal); bad data in the buffers raises the same
+        ValueError sentence. The cheapest whole call, for a controller that writes J, v and
+        the bounds into the buffers itself: from the second call on, a serial team's `step`
+        is the compiled call itself (`solvers._team_calls.step_own`), no Python in between
+        (one Python call costs ~1 us with the caches a controller's other work leaves)."""
+        args = (self.B, self.W)
+        kernel = calls.step_own if self.threads is None else calls.step_own_parallel
+        call = compiled(kernel, args)
+        if self.threads is None:
+            self.step = functools.partial(call, *args)  # once: then the compiled call
+        else:
+            self.step = functools.partial(self._threaded, call, args)
+        return self.step()
+
+    def _threaded(self, call: Any, args: tuple) -> int:
+        numba.set_num_threads(self.threads)
+        return call(*args)
+
+    @property
+    def x(self) -> np.ndarray:
+        """theta_dot stacked (sum m_i,): the last answer (a view of the workspace)."""
         return self._x
 
     @property

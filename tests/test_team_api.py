@@ -291,3 +291,29 @@ def test_a_teams_buffers_are_disjoint_parts_of_one_array(team_class):
     assert spans[0][0] == lo and spans[-1][1] == hi  # the parts fill it from end to end
     assert all(a[1] == b[0] for a, b in zip(spans, spans[1:], strict=False))  # no gap, no overlap
     assert t._rest[0] is whole and sum(isinstance(a, np.ndarray) for a in t._rest) == 2
+
+
+@pytest.mark.parametrize("threads", [None, 2])
+def test_step_is_the_solve_on_the_buffers(threads):
+    """`step()` along a path: the whole call's answers bit for bit in `x`, its status code;
+    bad data in the buffers the same sentence with the history kept, then solved again."""
+    qps = path(4)
+    given = NetworkTeam(qps[0].ms, threads=threads)
+    stepped = NetworkTeam(qps[0].ms, threads=threads)
+    for qp in qps[:3]:
+        x = given.solve(*data(qp)).copy()
+        stepped.copy_in(*data(qp))
+        assert stepped.step() == 0 and stepped.status == "optimal"
+        assert np.array_equal(stepped.x, x) and stepped.iterations == given.iterations
+    periods = stepped.periods
+    stepped.J[2, 1, 0] = np.nan
+    with pytest.raises(ValueError, match=r"^J_2 has NaN or inf entries; the team was not "
+                                         r"solved\.$"):
+        stepped.step()
+    stepped.lower[1, 0] = stepped.upper[1, 0] + 1.0
+    stepped.J[2, 1, 0] = 0.0
+    with pytest.raises(ValueError, match=r"^lower > upper for arm 1; the team was not "):
+        stepped.step()
+    assert stepped.periods == periods
+    stepped.copy_in(*data(qps[3]))
+    assert stepped.step() == 0 and stepped.solve() is stepped.x
