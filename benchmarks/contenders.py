@@ -22,8 +22,8 @@ import solvers
 from solvers import _team_kernels as team_kernels
 from solvers.base import WarmStart
 from solvers.problem import CoopQP
-from solvers.team_api import DaqpTeam, NetworkTeam
-from solvers.team_peers import ClarabelTeam, OsqpTeam, ProxqpTeam
+from solvers.team_api import NetworkTeam
+from solvers.team_peers import ClarabelTeam, DaqpTeam, OsqpTeam, ProxqpTeam
 
 TOL = 1e-9
 PRESETS = {1e-9: "high", 1e-6: "mid", 1e-3: "low"}

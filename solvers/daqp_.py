@@ -35,7 +35,7 @@ from solvers.base import (
 )
 from solvers.problem import CoopQP
 
-_STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -4: "max_iter", -7: "time_limit"}
+STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -4: "max_iter", -7: "time_limit"}
 WARM_MODES = ("previous", "extrapolate")
 _UPPER, _LOWER, _EQUALITY = 1, 3, 5  # DAQP's sense flags: active, active at lower, immutable
 
@@ -140,7 +140,7 @@ class DAQPSolver(Solver):
         ws, N, (x, _, flag, info) = out
         lam = info["lam"]
         ws.last = (x, lam[N:])  # the very arrays the Result keeps: `_resumes` knows them
-        return Outcome(_STATUS.get(flag, "error"), x, ws.last[1], lam[:N], info["iterations"],
+        return Outcome(STATUS.get(flag, "error"), x, ws.last[1], lam[:N], info["iterations"],
                        info["solve_time"], {"backend_status": flag})
 
 

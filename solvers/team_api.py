@@ -1,6 +1,7 @@
-"""The network (eq. 14) and DAQP as a control loop calls them: one object per team shape.
+"""The network (eq. 14) as a control loop calls it: one object per team shape; the buffers and
+checks every thin team shares (`TeamBuffers`; the native peers' teams: `solvers.team_peers`).
 
-    from solvers.team_api import NetworkTeam, DaqpTeam
+    from solvers.team_api import NetworkTeam
 
     net = NetworkTeam(ms=(6, 6), n=3, tol=1e-6)     # once per team shape (k = 2 arms here)
     x = net.solve(J, v, lower, upper)               # every period: one compiled call
@@ -32,9 +33,9 @@ stays in the buffers until the next one is copied in).
 
 Warm start from the object's own history: `NetworkTeam` starts each module from the guarded
 prediction 2 lambda_k - lambda_{k-1} once two periods are behind it (from lambda_k after one;
-`solvers._dualnet_kernels.extrapolate`), `DaqpTeam` from its own last working set (DAQP keeps
-it between solves). `reset()` forgets the history: the next solve is cold (lambda = 0, or
-DAQP's equalities alone). After an infeasible answer the next solve is cold too.
+`solvers._dualnet_kernels.extrapolate`; the peers: `solvers.team_peers`). `reset()` forgets
+the history: the next solve is cold (lambda = 0). After an infeasible answer the next solve is
+cold too.
 """
 
 from __future__ import annotations
@@ -43,7 +44,6 @@ import functools
 from collections.abc import Sequence
 from typing import Any
 
-import daqp
 import numba
 import numpy as np
 from numba import types
@@ -54,13 +54,12 @@ from solvers import _team_kernels as team
 from solvers._dispatch import READ, compiled, given
 from solvers._options import check_choice
 
-__all__ = ["COLD_STARTS", "DaqpTeam", "NetworkTeam", "STATUS_NAMES", "TeamResult",
+__all__ = ["COLD_STARTS", "NetworkTeam", "STATUS_NAMES", "TeamBuffers", "TeamResult",
            "compiled"]
 
 STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
 #: How a cold solve starts: lambda = 0 (the paper's network from rest), or the least-norm dual.
 COLD_STARTS = ("zero", "least-norm")
-_DAQP_STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -4: "max_iter", -7: "time_limit"}
 
 
 _F64 = np.dtype(np.float64)
@@ -393,63 +392,3 @@ class TeamResult:
     module_iterations = property(lambda self: self._part(3, 4).astype(np.int64))
     module_status = property(lambda self: [STATUS_NAMES[int(c)] for c in self._part(4, 5)])
     module_times = property(lambda self: self._part(5, 6))
-
-
-class DaqpTeam(TeamBuffers):
-    """DAQP on the same QP (5) through one `daqp.Model` on preallocated buffers: H = I, f = 0,
-    A = blockdiag(J_i), the simple bounds, then the equalities (sense 5). The Model reads these
-    buffers in place: each solve writes the changed entries only (J_i's block of A, the
-    bounds), hands DAQP only the parts that changed (`Model.update` takes whole arrays: A when
-    some J_i changed, the bounds when some bound or v_i did) and resumes from the Model's own
-    last working set.
-
-    settings: DAQP's own (default primal_tol = dual_tol = tol).
-    """
-
-    own_call, parts = calls.dense_own, "dense"
-
-    def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
-                 **settings: Any) -> None:
-        super().__init__(ms, n)
-        N, kn = sum(self.ms), self.k * self.n
-        self.N = N
-        self.H, self.f = np.eye(N), np.zeros(N)
-        self.sense = np.zeros(N + kn, dtype=np.int32)
-        self.sense[N:] = 5
-        self.model = daqp.Model()
-        self.model.settings = {"primal_tol": tol, "dual_tol": tol, **settings}
-        self.W = team.workspace(self.ms, self.n)[1]
-        self.A, self.bu, self.bl = self._library_parts()  # and `_rest`
-        self._set, self._cold = False, True
-        self.x, self.lam, self.mu = np.zeros(N), np.zeros(kn), np.zeros(N)
-        self.flag, self.iterations = 0, 0
-
-    def reset(self) -> None:
-        """Forget the working set: the next solve starts from the equalities alone."""
-        self._cold = True
-
-    def solve(self, J: Any = None, v: Any = None, lower: Any = None,
-              upper: Any = None) -> np.ndarray:
-        """x of QP (5) for this period's data (None: the buffers as they are)."""
-        code = self.load(calls.dense_given, J, v, lower, upper)
-        if not self._set:
-            flag, _ = self.model.setup(self.H, self.f, self.A, self.bu, self.bl, self.sense)
-            if flag < 0:  # e.g. -6: an overdetermined start (fixed joints); no answer
-                self.flag, self.iterations = flag, 0
-                self.x = np.full(self.N, np.nan)
-                return self.x
-            self._set = True
-        elif code or self._cold:  # DAQP reads our A and bounds: only what changed
-            bounds = self.bu if code & 2 else None
-            self.model.update(A=self.A if code & 1 else None, bupper=bounds,
-                              blower=None if bounds is None else self.bl,
-                              sense=self.sense if self._cold else None)
-        x, _, self.flag, info = self.model.solve()
-        lam, N = info["lam"], self.N
-        self.x, self.lam, self.mu, self.iterations = x, lam[N:], lam[:N], info["iterations"]
-        self._cold = self.flag == -1
-        return x
-
-    @property
-    def status(self) -> str:
-        return _DAQP_STATUS.get(self.flag, "error")

@@ -1,19 +1,20 @@
-"""OSQP, ProxQP and Clarabel on QP (5) as a control loop calls them, one object per team shape:
-the thin API of `solvers.team_api` (`NetworkTeam`, `DaqpTeam`) for the other native peers, so
-that a controller's whole call is like for like across them.
+"""DAQP, OSQP, ProxQP and Clarabel on QP (5) as a control loop calls them, one object per team
+shape: the thin API of `solvers.team_api` (`NetworkTeam`) for the native peers, so that a
+controller's whole call is like for like across them.
 
-    from solvers.team_peers import OsqpTeam
+    from solvers.team_peers import DaqpTeam, OsqpTeam
 
     team = OsqpTeam(ms=(6, 6), n=3, tol=1e-6)     # once per team shape
     x = team.solve(J, v, lower, upper)           # every period (J, v, bounds as in team_api)
     team.status, team.iterations, team.solve_time
 
-Each sets its library up at the first solve, on the team's fixed layout, with the settings its
-`solvers` wrapper makes for tolerance `tol` (`solvers.osqp_`, `solvers.proxsuite_`,
-`solvers.clarabel_`: the same options, the same time limit). Every period one compiled call
-copies J, v and the bounds in, checks them (bad input: one ValueError sentence, before the
-library is called) and writes them into the library's own arrays; then the library's update
-and solve:
+`DaqpTeam` keeps one `daqp.Model` on the team's buffers and resumes its own working set (its
+docstring). The others set their library up at the first solve, on the team's fixed layout,
+with the settings its `solvers` wrapper makes for tolerance `tol` (`solvers.osqp_`,
+`solvers.proxsuite_`, `solvers.clarabel_`: the same options, the same time limit). Every period
+one compiled call copies J, v and the bounds in, checks them (bad input: one ValueError
+sentence, before the library is called) and writes them into the library's own arrays; then the
+library's update and solve:
 
 - `OsqpTeam`: l <= [blockdiag J_i; I] x <= u; `update(Ax, l, u)`, warm from the prediction
   2 a_k - a_{k-1} of its own last two answers (x and y, the wrapper's default warm mode);
@@ -34,6 +35,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import clarabel
+import daqp
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -44,12 +46,13 @@ from solvers import _team_kernels as team
 from solvers import make
 from solvers.base import Tolerance, clock_status
 from solvers.clarabel_ import STATUS as CLARABEL_STATUS
+from solvers.daqp_ import STATUS as DAQP_STATUS
 from solvers.osqp_ import STATUS_BY_VALUE as OSQP_STATUS
 from solvers.problem import csc_pattern
 from solvers.proxsuite_ import STATUS as PROXQP_STATUS
 from solvers.team_api import TeamBuffers
 
-__all__ = ["ClarabelTeam", "OsqpTeam", "ProxqpTeam"]
+__all__ = ["ClarabelTeam", "DaqpTeam", "OsqpTeam", "ProxqpTeam"]
 
 
 class _PeerTeam(TeamBuffers):
@@ -222,3 +225,63 @@ class ClarabelTeam(_PeerTeam):
         return self.answered(CLARABEL_STATUS.get(sol.status, "error"),
                              np.asarray(sol.x, dtype=float), z, sol.iterations, sol.solve_time,
                              time.perf_counter() - t0)
+
+
+class DaqpTeam(TeamBuffers):
+    """DAQP on the same QP (5) through one `daqp.Model` on preallocated buffers: H = I, f = 0,
+    A = blockdiag(J_i), the simple bounds, then the equalities (sense 5). The Model reads these
+    buffers in place: each solve writes the changed entries only (J_i's block of A, the
+    bounds), hands DAQP only the parts that changed (`Model.update` takes whole arrays: A when
+    some J_i changed, the bounds when some bound or v_i did) and resumes from the Model's own
+    last working set.
+
+    settings: DAQP's own (default primal_tol = dual_tol = tol).
+    """
+
+    own_call, parts = calls.dense_own, "dense"
+
+    def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
+                 **settings: Any) -> None:
+        super().__init__(ms, n)
+        N, kn = sum(self.ms), self.k * self.n
+        self.N = N
+        self.H, self.f = np.eye(N), np.zeros(N)
+        self.sense = np.zeros(N + kn, dtype=np.int32)
+        self.sense[N:] = 5
+        self.model = daqp.Model()
+        self.model.settings = {"primal_tol": tol, "dual_tol": tol, **settings}
+        self.W = team.workspace(self.ms, self.n)[1]
+        self.A, self.bu, self.bl = self._library_parts()  # and `_rest`
+        self._set, self._cold = False, True
+        self.x, self.lam, self.mu = np.zeros(N), np.zeros(kn), np.zeros(N)
+        self.flag, self.iterations = 0, 0
+
+    def reset(self) -> None:
+        """Forget the working set: the next solve starts from the equalities alone."""
+        self._cold = True
+
+    def solve(self, J: Any = None, v: Any = None, lower: Any = None,
+              upper: Any = None) -> np.ndarray:
+        """x of QP (5) for this period's data (None: the buffers as they are)."""
+        code = self.load(calls.dense_given, J, v, lower, upper)
+        if not self._set:
+            flag, _ = self.model.setup(self.H, self.f, self.A, self.bu, self.bl, self.sense)
+            if flag < 0:  # e.g. -6: an overdetermined start (fixed joints); no answer
+                self.flag, self.iterations = flag, 0
+                self.x = np.full(self.N, np.nan)
+                return self.x
+            self._set = True
+        elif code or self._cold:  # DAQP reads our A and bounds: only what changed
+            bounds = self.bu if code & 2 else None
+            self.model.update(A=self.A if code & 1 else None, bupper=bounds,
+                              blower=None if bounds is None else self.bl,
+                              sense=self.sense if self._cold else None)
+        x, _, self.flag, info = self.model.solve()
+        lam, N = info["lam"], self.N
+        self.x, self.lam, self.mu, self.iterations = x, lam[N:], lam[:N], info["iterations"]
+        self._cold = self.flag == -1
+        return x
+
+    @property
+    def status(self) -> str:
+        return DAQP_STATUS.get(self.flag, "error")

@@ -9,7 +9,8 @@ import pytest
 
 import solvers
 from solvers.problem import CoopQP
-from solvers.team_api import DaqpTeam, NetworkTeam
+from solvers.team_api import NetworkTeam
+from solvers.team_peers import DaqpTeam
 
 
 def team_qp(t: float, ms=(6, 7, 6), n: int = 3, seed: int = 0, eta: float = 0.6) -> CoopQP:

@@ -89,7 +89,7 @@ class ViaDaqpTeam:
     api = "DaqpTeam.solve"
 
     def __init__(self, cell: Cell, qp: CoopQP) -> None:
-        from solvers.team_api import DaqpTeam
+        from solvers.team_peers import DaqpTeam
 
         kw: dict[str, Any] = {}
         if cell.mode == "capped":
