@@ -107,12 +107,14 @@ class TeamBuffers:
 
     def _buffers(self, width: int) -> tuple[np.ndarray, ...]:
         """J (k, n, m_max), v (k, n), lower and upper (k, m_max): views of one float64 array
-        `store` that also holds the library's own arrays after them (`_store_size`), so that
-        a compiled call on all of them unboxes one array (numba's dispatch unboxes each
-        array argument: ~0.1-0.5 us apiece)."""
+        `store` that also holds the library's own arrays after them (`parts`), so that a
+        compiled call on all of them unboxes one array (numba's dispatch unboxes each array
+        argument: ~0.1-0.5 us apiece); and the team's layout W."""
         self.width = width
+        self.W = team.workspace(self.ms, self.n)[1]
         offsets = team.arms_at(0, self.k, self.n, width)
-        self.store = np.zeros(self._store_size(offsets[-1]))
+        self._parts_at = self._library_at(offsets[-1])
+        self.store = np.zeros(self._parts_at[-1])
         return self._views(self.store, offsets)
 
     def _views(self, S: np.ndarray, offsets: tuple) -> tuple[np.ndarray, ...]:
@@ -122,27 +124,26 @@ class TeamBuffers:
         return (S[j:lo].reshape(k, n, width), S[v:end].reshape(k, n),
                 S[lo:hi].reshape(k, width), S[hi:v].reshape(k, width))
 
-    def _store_size(self, end: int) -> int:
-        """The store's size, its input buffers ending at `end`, with the library's data after
-        them (`parts`)."""
+    def _library_at(self, end: int) -> tuple[int, ...]:
+        """Offsets of the library's data (`parts`) after the input buffers ending at `end`,
+        its end last: `dense_at`'s, `sparse_at`'s, or (end,) for none."""
         kn, N = self.k * self.n, sum(self.ms)
         if self.parts == "dense":
-            return calls.dense_at(end, kn, N)[-1]
+            return calls.dense_at(end, kn, N)
         if self.parts == "sparse":
-            return calls.sparse_at(end, kn, N, self.n, self.negated)[-1]
-        return end
+            return calls.sparse_at(end, kn, N, self.n, self.negated)
+        return (end,)
 
     def _library_parts(self) -> tuple[np.ndarray, ...]:
         """The library's data in the store, after the input buffers: A (k n, N), bu, bl
         (dense), or Ax, rhs (sparse); and the compiled calls' arguments on the store."""
-        kn, N, S = self.k * self.n, sum(self.ms), self.store
-        end = team.arms_at(0, self.k, self.n, self.width)[-1]
+        S, at = self.store, self._parts_at
         if self.parts == "dense":
             self._rest = (S, self.W, self.n, self.width)
-            a, bu, bl, stop = calls.dense_at(end, kn, N)
-            return S[a:bu].reshape(kn, N), S[bu:bl], S[bl:stop]
+            a, bu, bl, stop = at
+            return S[a:bu].reshape(self.k * self.n, sum(self.ms)), S[bu:bl], S[bl:stop]
         self._rest = (S, self.W, self.n, self.width, self.negated)
-        ax, rhs, stop = calls.sparse_at(end, kn, N, self.n, self.negated)
+        ax, rhs, stop = at
         return S[ax:rhs], S[rhs:stop]
 
     arm_J = property(lambda self: tuple(self._Jv), doc="arm i's J_i (n, m_i): a buffer view")

@@ -42,7 +42,6 @@ import scipy.sparse as sp
 from proxsuite import proxqp
 
 from solvers import _team_calls as calls
-from solvers import _team_kernels as team
 from solvers import make
 from solvers.base import Tolerance, clock_status
 from solvers.clarabel_ import STATUS as CLARABEL_STATUS
@@ -56,8 +55,8 @@ __all__ = ["ClarabelTeam", "DaqpTeam", "OsqpTeam", "ProxqpTeam"]
 
 
 class _PeerTeam(TeamBuffers):
-    """What the peers share: the wrapper's settings, the team's layout (W), the history of
-    answers a warm start is predicted from, and the period's outcome."""
+    """What the peers share: the wrapper's settings, the history of answers a warm start is
+    predicted from, and the period's outcome."""
 
     solver_name = ""
 
@@ -66,7 +65,6 @@ class _PeerTeam(TeamBuffers):
         super().__init__(ms, n)
         self.wrapper = make(self.solver_name, Tolerance("thin", float(tol)),
                             time_limit_s=time_limit_s, **options)
-        self.W = team.workspace(self.ms, self.n)[1]
         self.N, self.kn = sum(self.ms), self.k * self.n
         self.x: np.ndarray | None = None
         self.status, self.iterations = "error", 0
@@ -250,7 +248,6 @@ class DaqpTeam(TeamBuffers):
         self.sense[N:] = 5
         self.model = daqp.Model()
         self.model.settings = {"primal_tol": tol, "dual_tol": tol, **settings}
-        self.W = team.workspace(self.ms, self.n)[1]
         self.A, self.bu, self.bl = self._library_parts()  # and `_rest`
         self._set, self._cold = False, True
         self.x, self.lam, self.mu = np.zeros(N), np.zeros(kn), np.zeros(N)
