@@ -81,8 +81,7 @@ class Kernel(Contender):
         if team is None:  # a new shape: its workspace, untimed here
             team = self.net._teams[key] = self.net._new_team(qp)
             self.net._write_start(team, start)
-        t = qp.team
-        self.team, self.args = team, (t.J, t.lower, t.upper, t.targets, team.B, team.W)
+        self.team, self.args = team, (qp.team.data, team.B, team.W)
 
     def call(self) -> None:
         self.entry(*self.args)
@@ -115,7 +114,8 @@ class SideBySide(Kernel):
         super().load(qp, warm)
         B, W = self.team.B, self.team.W
         self.Bs, self.Ws = np.repeat(B[None], self.copies, 0), np.repeat(W[None], self.copies, 0)
-        self.args = self.args[:4] + (self.Bs, self.Ws)
+        t = qp.team
+        self.args = (t.J, t.lower, t.upper, t.targets, self.Bs, self.Ws)
         numba.set_num_threads(self.copies)
 
     def call(self) -> None:

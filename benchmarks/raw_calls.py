@@ -230,8 +230,7 @@ class RawDualNet(Raw):
         self.kernel, self.predict, self.cold = _entry(solver.kernel, qp), team.PREDICT, team.COLD
 
     def load(self, qp):
-        t = qp.team
-        return t.J, t.lower, t.upper, t.targets, self.net.B, self.net.W
+        return qp.team.data, self.net.B, self.net.W
 
     def ready(self, warm):
         """Untimed, as the wrapper's `prepare` does: a cold start's lambda = 0 written in."""

@@ -37,6 +37,7 @@ from solvers._team_kernels import (
     STATUS,
     TASK_DIM,
     WIDTH,
+    X_SUM,
     arms_at,
     check_inputs,
     inputs_at,
@@ -47,6 +48,8 @@ from solvers._team_kernels import (
 
 #: The fault kind of parts whose shapes do not fit the team (nothing is copied then).
 SHAPE = 5
+#: `solve_packed`'s code for an answer x with a NaN or inf entry.
+NOT_FINITE = -1
 
 
 @njit(cache=True)
@@ -178,6 +181,24 @@ def solve_own_parallel(B, W):
     begin(J, B, W)
     team_parallel(J, lo, hi, V, B, W)
     return ended(B)
+
+
+@njit(cache=True)
+def solve_packed(D, B, W):
+    """`team` on a QP's packed data D (`solvers.problem.TeamArrays.data`) from the start state
+    already in B (`write_start`): the team's status code, or NOT_FINITE where x has a NaN or
+    inf entry (B[X_SUM]). One array of the QP's, not four: `solvers.dualnet`'s call."""
+    J, lo, hi, V, _ = arms(D, W, int(B[TASK_DIM]), int(B[WIDTH]), 0)
+    team(J, lo, hi, V, B, W)
+    return int(B[STATUS]) if math.isfinite(B[X_SUM]) else NOT_FINITE
+
+
+@njit(cache=True)
+def solve_packed_parallel(D, B, W):
+    """`solve_packed` with `team_parallel`."""
+    J, lo, hi, V, _ = arms(D, W, int(B[TASK_DIM]), int(B[WIDTH]), 0)
+    team_parallel(J, lo, hi, V, B, W)
+    return int(B[STATUS]) if math.isfinite(B[X_SUM]) else NOT_FINITE
 
 
 @njit(cache=True)

@@ -50,6 +50,7 @@ from solvers._dualnet_kernels import (
     least_norm_start,
     rk4,
 )
+from solvers.problem import team_offsets
 
 # Threads of the prange kernel. OpenMP first: its parallel region starts in ~1.5 us with an idle
 # core, numba's own workqueue in ~120 us (TBB is not in numba's pip dependencies). Passive
@@ -147,14 +148,8 @@ def layout(k, n, size, width):
     return y, x, z, its, codes, times, teps, end, prev, theta, theta + k * width
 
 
-@njit(cache=True)
-def arms_at(start, k, n, width):
-    """Offsets of a team's input buffers from `start` in one float64 array: J (k, n, m_max),
-    lower and upper (k, m_max), v (k, n), and their end."""
-    lo = start + k * n * width
-    hi = lo + k * width
-    v = hi + k * width
-    return start, lo, hi, v, v + k * n
+#: Offsets of a team's input buffers in one float64 array (`solvers.problem.team_offsets`).
+arms_at = njit(cache=True)(team_offsets)
 
 
 @njit(cache=True)

@@ -71,6 +71,7 @@ import numpy as np
 from numba.core.registry import CPUDispatcher
 
 from solvers import _dualnet_kernels as kernels
+from solvers import _team_calls as calls
 from solvers import _team_kernels as team
 from solvers import register
 from solvers._dualnet_numpy import (
@@ -144,14 +145,13 @@ def _positive(options: dict[str, Any], key: str, default: float | None) -> float
 
 
 def _entry(kernel: CPUDispatcher, qp: CoopQP):
-    """The compiled team kernel for the types of `CoopQP.team`'s arrays and a workspace (the
-    same for every QP: looked up once per kernel, by id: hashing a dispatcher costs ~1 us)."""
+    """The compiled team call for the types of `CoopQP.team`'s packed data and a workspace
+    (the same for every QP: looked up once per kernel, by id: hashing a dispatcher costs ~1
+    us)."""
     entry = _ENTRIES.get(id(kernel))
     if entry is None:
-        t = qp.team
         B, W, _ = team.workspace((qp.n,), qp.n)  # for their types
-        entry = _ENTRIES[id(kernel)] = compiled(kernel, (t.J, t.lower, t.upper, t.targets, B,
-                                                         W))
+        entry = _ENTRIES[id(kernel)] = compiled(kernel, (qp.team.data, B, W))
     return entry
 
 
@@ -184,7 +184,7 @@ class DualNet(Solver):
     name: ClassVar[str] = "dualnet"
     integrator: ClassVar[str] = "euler"
     distributions: ClassVar[tuple[str, ...]] = ("numba", "numpy")
-    kernel: ClassVar[CPUDispatcher] = team.team
+    kernel: ClassVar[CPUDispatcher] = calls.solve_packed
     _OPTIONS: ClassVar[tuple[str, ...]] = ("eps", "step", "max_iter", "budget_time_eps", "tol",
                                            "warm_mode", "latency", "cold_start")
     _WARM_MODES: ClassVar[tuple[str, ...]] = ("extrapolate", "previous")
@@ -214,6 +214,9 @@ class DualNet(Solver):
         self._extrapolate = self.warm_mode == "extrapolate"
         self._call = None  # the compiled team kernel's entry (`_entry`), on first use
         self._teams: dict[tuple, NetworkTeam] = {}
+        # The last Result of `solve`'s short path and its team, while the team's workspace
+        # still holds that Result's start for the next period (`_resumable`).
+        self._resume: tuple[Result, NetworkTeam] | None = None
 
     def _time_limit_changed(self) -> None:
         for net in getattr(self, "_teams", {}).values():
@@ -241,6 +244,7 @@ class DualNet(Solver):
         """lambda_k (cold: 0) and, to extrapolate, lambda_{k-1} into the workspace, checked as
         `WarmStart` checks them (finite, k n entries), in one compiled call."""
         y, y_prev = start.given()[1::3]
+        self._resume = None
         net.start_from(y, y_prev, self._extrapolate)
 
     def run(self, job: tuple) -> NetworkTeam:
@@ -250,8 +254,8 @@ class DualNet(Solver):
         if net is None:
             net = self._teams[key] = self._new_team(qp)
             self._write_start(net, start)
-        t = qp.team
-        call(t.J, t.lower, t.upper, t.targets, net.B, net.W)
+        self._resume = None
+        call(qp.team.data, net.B, net.W)
         return net
 
     def convert(self, net: NetworkTeam) -> Outcome:
@@ -269,47 +273,65 @@ class DualNet(Solver):
     def _parts(self, net: NetworkTeam, out: np.ndarray, head: list[float]) -> tuple:
         """(x, y, z_box, iterations, solve_time, extras) of an answer block `out`."""
         y, x, z, its = net.at[:4]
-        extras = LazyExtras(self._block_extras, out, net.at, net.k, head)
+        extras = LazyExtras(self._block_extras, out, net.at, net.k)
         return (out[x:z], out[y:x], out[z:its], int(head[team.ITERATIONS]),
                 head[team.SOLVE_TIME], extras)
+
+    def _resumable(self, net: NetworkTeam, out: np.ndarray) -> bool:
+        """Whether the workspace, as the answer block `out` left it, already holds the start
+        the next period would write from this answer: lambda_k (the state the kernel left) and,
+        to extrapolate, lambda_{k-1} (which the guarded prediction keeps in B, `extrapolate`).
+        Not after a cold start (the kernel would start cold again) nor, to extrapolate, after a
+        solve without the prediction (the slot of lambda_{k-1} was not written)."""
+        return out.item(team.COLD) == 0.0 and (out.item(team.PREDICT) != 0.0 or
+                                               not self._extrapolate)
 
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
         """`Solver.solve`'s protocol on a short path once the team's shape has its workspace
         (the call a controller's loop makes: the template's own cost was 5-9x the kernel's at
         k <= 2): untimed, the start state written from `warm` (its y and the y before, checked
-        in the compiled call as `WarmStart` checks them); timed, the one compiled team call;
-        untimed, one copy of the answer block. A first shape, a failure, an answer that is
-        not "optimal" with a finite x: the template's own path, whose rules decide them."""
+        in the compiled call as `WarmStart` checks them), unless `warm` is this path's own
+        last Result and the workspace still holds that start (`_resumable`: by identity, as
+        DAQP resumes its own last answer); timed, the one compiled team call; untimed, one
+        copy of the answer block. A first shape, a failure, an answer that is not "optimal"
+        with a finite x: the template's own path, whose rules decide them."""
         t0 = time.perf_counter()
         try:
             t = qp.team
             net = self._teams.get(t.shape)
             if net is None:
                 return super().solve(qp, warm)
-            before = None if warm is None else warm.previous
-            net.start_from(None if warm is None else warm.y,
-                           None if before is None else before[1], self._extrapolate)
+            last = self._resume
+            if last is None or last[0] is not warm or last[1] is not net:
+                before = None if warm is None else warm.previous
+                net.start_from(None if warm is None else warm.y,
+                               None if before is None else before[1], self._extrapolate)
             call = self._call or _entry(type(self).kernel, qp)
             self._call = call
         except Exception:
             return super().solve(qp, warm)  # names the failure as a Result
+        self._resume = None
         t1 = time.perf_counter()
         try:
-            call(t.J, t.lower, t.upper, t.targets, net.B, net.W)
+            code = call(t.data, net.B, net.W)
         except Exception as exc:  # a backend failure is a result, never a crash of the run
             return Result.failure("error", f"{type(exc).__name__}: {exc}",
                                   runtime=time.perf_counter() - t1, prepare_time=t1 - t0)
         t2 = time.perf_counter()
-        out = net.B[:net.end].copy()  # `_read`, inline
-        head = out[:team.HEAD].tolist()
-        if head[team.STATUS] != kernels.OPTIMAL or not math.isfinite(head[team.X_SUM]):
+        out = net.B[:net.end].copy()
+        if code != kernels.OPTIMAL:
+            head = out[:team.HEAD].tolist()
             outcome = Outcome(STATUS_NAMES[int(head[team.STATUS])], *self._parts(net, out, head))
             return self.finish(qp, outcome, t2 - t1, t1 - t0, WarmStart.of(warm, qp))
-        y, x, z, its = net.at[:4]  # as `_parts` reads them
-        return Result(out[x:z], True, "optimal", out[y:x], out[z:its],
-                      int(head[team.ITERATIONS]), t2 - t1, head[team.SOLVE_TIME], t1 - t0,
-                      LazyExtras(self._block_extras, out, net.at, net.k, head),
-                      None if warm is None else (warm.x, warm.y, warm.z_box))
+        at = net.at
+        y, x, z, its = at[:4]  # as `_parts` reads them
+        res = Result(out[x:z], True, "optimal", out[y:x], out[z:its],
+                     int(out.item(team.ITERATIONS)), t2 - t1, out.item(team.SOLVE_TIME), t1 - t0,
+                     LazyExtras(self._block_extras, out, at, net.k),
+                     None if warm is None else (warm.x, warm.y, warm.z_box))
+        if self._resumable(net, out):
+            self._resume = res, net
+        return res
 
     def finish(self, qp: CoopQP, out: Outcome, runtime: float, prepare_time: float,
                start: WarmStart) -> Result:
@@ -321,10 +343,10 @@ class DualNet(Solver):
                                   "bounds (Farkas certificate)")
         return res
 
-    def _block_extras(self, out: np.ndarray, at: tuple, k: int,
-                      head: list[float]) -> dict[str, Any]:
-        """The modules' extras read from an answer block `out` (offsets `at`, header `head`):
-        made on first use (`LazyExtras`), views of `out`, the answer's own copy."""
+    def _block_extras(self, out: np.ndarray, at: tuple, k: int) -> dict[str, Any]:
+        """The modules' extras read from an answer block `out` (offsets `at`): made on first
+        use (`LazyExtras`), views of `out`, the answer's own copy."""
+        head = out[:team.HEAD].tolist()
         its, codes, times, teps = at[3:7]
         done = int(head[team.STATUS]) == kernels.OPTIMAL  # every module converged
         return self._module_extras(out[its:its + k].astype(np.int64), None if done else
@@ -354,7 +376,7 @@ class DualNetParallel(DualNet):
 
     name: ClassVar[str] = "dualnet-parallel"
     slow_subset: ClassVar[int | None] = 5
-    kernel: ClassVar[CPUDispatcher] = team.team_parallel
+    kernel: ClassVar[CPUDispatcher] = calls.solve_packed_parallel
     _OPTIONS: ClassVar[tuple[str, ...]] = DualNet._OPTIONS + ("threads",)
 
     def __init__(self, preset: str | Tolerance = "mid", **options: Any) -> None:

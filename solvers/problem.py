@@ -314,17 +314,35 @@ class TeamArrays:
     targets: np.ndarray
     ms: np.ndarray
     shape: tuple
+    #: J, lower, upper and targets back to back in one array (`team_offsets` from 0), the
+    #: four above being views of it: a compiled call unboxes one array, not four.
+    data: np.ndarray
 
     @classmethod
     def of(cls, qp: CoopQP) -> TeamArrays:
-        width = max(qp.ms)
-        J = np.zeros((qp.k, qp.n, width))
-        lo, hi = np.zeros((qp.k, width)), np.zeros((qp.k, width))
+        k, n, width = qp.k, qp.n, max(qp.ms)
+        j0, lo0, hi0, v0, end = team_offsets(0, k, n, width)
+        data = np.zeros(end)
+        J, lo = data[j0:lo0].reshape(k, n, width), data[lo0:hi0].reshape(k, width)
+        hi = data[hi0:v0].reshape(k, width)
         for i, (Ji, a, b) in enumerate(zip(qp.jacobians, qp.lower, qp.upper, strict=True)):
             J[i, :, :Ji.shape[1]], lo[i, :a.size], hi[i, :b.size] = Ji, a, b
+        data[v0:end] = qp.targets.ravel()
+        data = frozen(data)  # its views below are read-only for good too
         ms = frozen(np.asarray(qp.ms), dtype=np.int64)
-        return cls(frozen(J), frozen(lo), frozen(hi), frozen(qp.targets), ms,
-                   (J.shape, ms.data.tobytes()))
+        return cls(data[j0:lo0].reshape(k, n, width), data[lo0:hi0].reshape(k, width),
+                   data[hi0:v0].reshape(k, width), data[v0:end].reshape(k, n), ms,
+                   ((k, n, width), ms.data.tobytes()), data)
+
+
+def team_offsets(start: int, k: int, n: int, width: int) -> tuple[int, int, int, int, int]:
+    """Offsets of a team's data from `start` in one float64 array: J (k, n, m_max), lower and
+    upper (k, m_max), v (k, n), and their end (`TeamArrays.data`; compiled as
+    `solvers._team_kernels.arms_at` for the team's buffers)."""
+    lo = start + k * n * width
+    hi = lo + k * width
+    v = hi + k * width
+    return start, lo, hi, v, v + k * n
 
 
 @functools.lru_cache(maxsize=64)

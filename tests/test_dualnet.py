@@ -3,6 +3,8 @@ each other, warm starts, duals of eq. (9), infeasibility and options."""
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -259,21 +261,37 @@ def _same_result(a: Result, b: Result) -> None:
     assert a.runtime > 0 and a.prepare_time >= 0
 
 
-@pytest.mark.parametrize("cls", (DualNet, DualNetParallel, DualNetRK4))
-def test_the_short_path_is_the_template_exactly(cls):
+@pytest.mark.parametrize("cls, opts", [(DualNet, {}), (DualNetParallel, {}), (DualNetRK4, {}),
+                                       (DualNet, {"cold_start": "least-norm"}),
+                                       (DualNet, {"cold_start": "least-norm",
+                                                  "warm_mode": "previous"})])
+def test_the_short_path_is_the_template_exactly(cls, opts):
     """DualNet.solve's short path (a shape with its workspace) answers as Solver.solve does:
-    along a warm sequence, from a warm start of the wrong size, and on the answers that are not
-    "optimal" (infeasible, max_iter), which it hands to the template's rules."""
+    along a warm sequence (resuming from its own last answer, or writing the start: after a
+    cold start, after a solve without the prediction, from an older answer, from a copy of the
+    last one), from a warm start of the wrong size, and on the answers that are not "optimal"
+    (infeasible, max_iter), which it hands to the template's rules."""
     from solvers.base import Solver
 
-    short, template = cls("high"), cls("high")
+    short, template = cls("high", **opts), cls("high", **opts)
     wrong = Result(x=None, found=False, status="error", y=np.ones(7))
     infeasible = random_qp(0, eta=0.05, speed=2.0)
     warm_a = warm_b = None
+    answers: list[tuple[Result, Result]] = []
+    resumed = 0
     for i, qp in enumerate(drifting_sequence()):
+        resumed += short._resume is not None and short._resume[0] is warm_a
         a, b = short.solve(qp, warm_a), Solver.solve(template, qp, warm_b)
         _same_result(a, b)
-        warm_a, warm_b = (a, b) if i != 2 else (wrong, wrong)
+        answers.append((a, b))
+        warm_a, warm_b = (a, b)
+        if i == 2:
+            warm_a = warm_b = wrong
+        elif i == 4:  # an older answer than the last
+            warm_a, warm_b = answers[-3]
+        elif i == 5:  # the last answer by value, not the same object
+            warm_a = pickle.loads(pickle.dumps(a))
+    assert resumed >= 12  # the steady state: the start already in the workspace
     _same_result(short.solve(infeasible), Solver.solve(template, infeasible))
     assert short.solve(infeasible).extras["reason"].startswith("v_d is out of reach")
     budget, budget_t = cls("high", max_iter=2), cls("high", max_iter=2)
@@ -281,6 +299,21 @@ def test_the_short_path_is_the_template_exactly(cls):
     for _ in range(2):  # the second solve takes the short path
         _same_result(budget.solve(qp), Solver.solve(budget_t, qp))
     assert budget.solve(qp).status == "max_iter"
+
+
+def test_the_short_path_resumes_only_on_the_team_that_gave_the_answer():
+    """A warm Result from another team shape (the last answer of the solver, of the wrong size
+    here) starts the team cold, as the template does, not from the team's own old state."""
+    from solvers.base import Solver
+
+    short, template = DualNet("high"), DualNet("high")
+    two, three = drifting_sequence(3), [random_qp(5, k=3, ms=(6, 7, 8)) for _ in range(2)]
+    for solver in (short, template):
+        solver.solve(three[0])  # the 3-arm team's workspace
+    a = b = None
+    for qp in two:
+        a, b = short.solve(qp, a), Solver.solve(template, qp, b)
+    _same_result(short.solve(three[1], a), Solver.solve(template, three[1], b))
 
 
 def test_a_new_shapes_workspace_is_set_up_inside_the_timed_run():

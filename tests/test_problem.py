@@ -99,11 +99,36 @@ def test_csc_keeps_a_fixed_pattern(box):
 
 def test_stacked_forms_are_cached_and_read_only():
     qp = _team()
-    for arr in (qp.A_dense, qp.b, qp.lb, qp.ub, qp.csc((1.0,)).data, qp.targets, qp.team.J):
+    for arr in (qp.A_dense, qp.b, qp.lb, qp.ub, qp.csc((1.0,)).data, qp.targets, qp.team.J,
+                qp.team.data):
         assert not arr.flags.writeable
         with pytest.raises(ValueError):
             arr.setflags(write=True)
     assert qp.A_dense is qp.A_dense and qp.stacked() is qp.stacked()
+
+
+def test_the_teams_packed_data_is_what_the_compiled_call_reads():
+    """TeamArrays.data holds J, lower, upper, targets back to back (padded to m_max), and the
+    views the compiled call makes of it (`solvers._team_calls.arms`) are those four."""
+    from solvers import _team_calls as calls
+    from solvers import _team_kernels as team
+
+    qp = _team(ms=(6, 7, 5))
+    t = qp.team
+    for part in (t.J, t.lower, t.upper, t.targets):
+        assert np.shares_memory(part, t.data)
+    _, W, _ = team.workspace(qp.ms, qp.n)
+    read = calls.arms(t.data, W, qp.n, 7, 0)
+    for mine, kernels in zip((t.J, t.lower, t.upper, t.targets), read[:4], strict=True):
+        np.testing.assert_array_equal(mine, kernels)
+    assert read[4] == t.data.size
+    for i, (J, lo, hi) in enumerate(zip(qp.jacobians, qp.lower, qp.upper, strict=True)):
+        m = J.shape[1]
+        np.testing.assert_array_equal(t.J[i, :, :m], J)
+        np.testing.assert_array_equal(t.lower[i, :m], lo)
+        np.testing.assert_array_equal(t.upper[i, :m], hi)
+        assert not t.J[i, :, m:].any() and not t.lower[i, m:].any() and not t.upper[i, m:].any()
+    np.testing.assert_array_equal(t.targets, qp.targets)
 
 
 def test_per_arm_targets_stack_into_b():
