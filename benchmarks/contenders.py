@@ -81,7 +81,7 @@ class Kernel(Contender):
         if team is None:  # a new shape: its workspace, untimed here
             team = self.net._teams[key] = self.net._new_team(qp)
             self.net._write_start(team, start)
-        self.team, self.args = team, (qp.team.data, team.B, team.W)
+        self.team, self.args = team, (qp.team.data, team.address)
 
     def call(self) -> None:
         self.entry(*self.args)

@@ -230,7 +230,7 @@ class RawDualNet(Raw):
         self.kernel, self.predict, self.cold = _entry(solver.kernel, qp), team.PREDICT, team.COLD
 
     def load(self, qp):
-        return qp.team.data, self.net.B, self.net.W
+        return qp.team.data, self.net.address
 
     def ready(self, warm):
         """Untimed, as the wrapper's `prepare` does: a cold start's lambda = 0 written in."""

@@ -36,8 +36,10 @@ from solvers._team_kernels import (
     PREDICT,
     STATUS,
     TASK_DIM,
+    W_COLUMNS,
     WIDTH,
     X_SUM,
+    array_at,
     arms_at,
     check_inputs,
     inputs_at,
@@ -184,18 +186,21 @@ def solve_own_parallel(B, W):
 
 
 @njit(cache=True)
-def solve_packed(D, B, W):
-    """`team` on a QP's packed data D (`solvers.problem.TeamArrays.data`) from the start state
-    already in B (`write_start`): the team's status code, or NOT_FINITE where x has a NaN or
-    inf entry (B[X_SUM]). One array of the QP's, not four: `solvers.dualnet`'s call."""
+def solve_packed(D, address):
+    """`team` on a QP's packed data D (`solvers.problem.TeamArrays.data`) and the workspace at
+    `address` (`workspace_at`) from the start state already in B (`write_start`): the team's
+    status code, or NOT_FINITE where x has a NaN or inf entry (B[X_SUM]). One array to unbox,
+    not six: `solvers.dualnet`'s call."""
+    B, W = workspace_at(address)
     J, lo, hi, V, _ = arms(D, W, int(B[TASK_DIM]), int(B[WIDTH]), 0)
     team(J, lo, hi, V, B, W)
     return int(B[STATUS]) if math.isfinite(B[X_SUM]) else NOT_FINITE
 
 
 @njit(cache=True)
-def solve_packed_parallel(D, B, W):
+def solve_packed_parallel(D, address):
     """`solve_packed` with `team_parallel`."""
+    B, W = workspace_at(address)
     J, lo, hi, V, _ = arms(D, W, int(B[TASK_DIM]), int(B[WIDTH]), 0)
     team_parallel(J, lo, hi, V, B, W)
     return int(B[STATUS]) if math.isfinite(B[X_SUM]) else NOT_FINITE
@@ -233,6 +238,23 @@ def step_own(B, W):
     call alone. The answer stays in B (returning x, even as the caller's own array handed
     back, cost ~2 us a call with the caches a controller's other work leaves)."""
     return _raised(solve_own(B, W))
+
+
+@njit(cache=True)
+def workspace_at(address):
+    """A team's workspace (B, W) from `address`: an int64 array of B's address and size, W's
+    address and k (`solvers.team_api.NetworkTeam.address`, whose caller keeps it alive)."""
+    where = array_at(address, 4, np.int64)
+    k = where[3]
+    return (array_at(where[0], where[1], np.float64),
+            array_at(where[2], W_COLUMNS * k, np.int64).reshape((k, W_COLUMNS)))
+
+
+@njit(cache=True)
+def step_at(address):
+    """`step_own` on the workspace at `address` (`workspace_at`)."""
+    B, W = workspace_at(address)
+    return step_own(B, W)
 
 
 @njit(cache=True)

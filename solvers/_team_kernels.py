@@ -87,6 +87,8 @@ X_SUM = 16
 #: n, m_max), the solves since its last cold start, and whether to check its buffers first.
 TASK_DIM, WIDTH, PERIODS, CHECKS = 17, 18, 19, 20
 HEAD = 21
+#: Columns of the team's layout W: arm i's m_i, its first column in x, a clock scratch pair.
+W_COLUMNS = 4
 
 # clock_gettime(clockid, struct timespec *) from the C library, linked by name (so the compiled
 # kernels can be cached, which a ctypes function pointer would prevent); the pointer is passed
@@ -120,6 +122,28 @@ def bare(typingctx, arr):
         ary.parent = cgutils.get_null_value(ary.parent.type)
         return ary._getvalue()
     return arr(arr), codegen
+
+
+@intrinsic
+def array_at(typingctx, address, size, dtype):
+    """The C-contiguous 1-D array of `size` entries of `dtype` (np.float64, np.int64) at the
+    memory `address`, without a meminfo (as `bare`): for a call whose caller keeps the array
+    that owns that memory alive (`solvers.team_api.NetworkTeam.step`). An integer argument
+    costs numba's dispatch less than an array's unboxing (measured on the 5.1 square: 0.2-0.5
+    us of a 2-6 us call)."""
+    kind = dtype.dtype
+    arr = types.Array(kind, 1, "C")
+
+    def codegen(context, builder, sig, args):
+        item = context.get_value_type(kind)
+        data = builder.inttoptr(args[0], item.as_pointer())
+        ary = context.make_array(arr)(context, builder)
+        width = context.get_constant(types.intp, context.get_abi_sizeof(item))
+        context.populate_array(ary, data=data, shape=cgutils.pack_array(builder, [args[1]]),
+                               strides=cgutils.pack_array(builder, [width]), itemsize=width,
+                               meminfo=None)
+        return ary._getvalue()
+    return arr(types.intp, types.intp, dtype), codegen
 
 
 @njit(cache=True)
@@ -332,7 +356,7 @@ def workspace(ms: tuple[int, ...], n: int,
     at = layout(k, n, size, width)
     B = np.zeros(inputs_at(k, n, size, width)[-1] if inputs else at[-1])
     B[TASK_DIM], B[WIDTH] = n, width
-    W = np.zeros((k, 4), dtype=np.int64)
+    W = np.zeros((k, W_COLUMNS), dtype=np.int64)
     W[:, 0] = ms
     W[:, 1] = np.cumsum((0,) + tuple(ms))[:-1]
     return B, W, at

@@ -150,8 +150,7 @@ def _entry(kernel: CPUDispatcher, qp: CoopQP):
     us)."""
     entry = _ENTRIES.get(id(kernel))
     if entry is None:
-        B, W, _ = team.workspace((qp.n,), qp.n)  # for their types
-        entry = _ENTRIES[id(kernel)] = compiled(kernel, (qp.team.data, B, W))
+        entry = _ENTRIES[id(kernel)] = compiled(kernel, (qp.team.data, 0))  # 0: an address
     return entry
 
 
@@ -255,7 +254,7 @@ class DualNet(Solver):
             net = self._teams[key] = self._new_team(qp)
             self._write_start(net, start)
         self._resume = None
-        call(qp.team.data, net.B, net.W)
+        call(qp.team.data, net.address)
         return net
 
     def convert(self, net: NetworkTeam) -> Outcome:
@@ -313,7 +312,7 @@ class DualNet(Solver):
         self._resume = None
         t1 = time.perf_counter()
         try:
-            code = call(t.data, net.B, net.W)
+            code = call(t.data, net.address)
         except Exception as exc:  # a backend failure is a result, never a crash of the run
             return Result.failure("error", f"{type(exc).__name__}: {exc}",
                                   runtime=time.perf_counter() - t1, prepare_time=t1 - t0)

@@ -270,6 +270,11 @@ class NetworkTeam(TeamBuffers):
         self.own_call = calls.solve_own if threads is None else calls.solve_own_parallel
         self._given = calls.solve_given if threads is None else calls.solve_given_parallel
         self._rest = (B, self.W)  # the compiled calls' workspace: every buffer is in B
+        #: B's address and size, W's address and k: the workspace for a call on `address`
+        #: (`solvers._team_calls.workspace_at`), whose caller keeps this team (or `_where`).
+        self._where = np.array([B.ctypes.data, B.size, self.W.ctypes.data, self.k],
+                               dtype=np.int64)
+        self.address = self._where.ctypes.data
 
     def _buffers(self, width: int) -> tuple[np.ndarray, ...]:
         """The workspace (B holding the input buffers, W) and J, v, lower, upper as views of
@@ -329,15 +334,18 @@ class NetworkTeam(TeamBuffers):
         ValueError sentence. The cheapest whole call, for a controller that writes J, v and
         the bounds into the buffers itself: from the second call on, a serial team's `step`
         is the compiled call itself (`solvers._team_calls.step_own`), no Python in between
-        (one Python call costs ~1 us with the caches a controller's other work leaves)."""
-        args = (self.B, self.W)
-        kernel = calls.step_own if self.threads is None else calls.step_own_parallel
-        call = compiled(kernel, args)
+        (one Python call costs ~1 us with the caches a controller's other work leaves), on the
+        address of B's and W's (`step_at`: an integer argument, no array to unbox)."""
         if self.threads is None:
-            self.step = functools.partial(call, *args)  # once: then the compiled call
+            address = self.address
+            step = functools.partial(compiled(calls.step_at, (address,)), address)
+            step.keeps = (self.B, self.W, self._where)  # the memory at those addresses
         else:
-            self.step = functools.partial(self._threaded, call, args)
-        return self.step()
+            args = (self.B, self.W)
+            step = functools.partial(self._threaded, compiled(calls.step_own_parallel, args),
+                                     args)
+        self.step = step  # once: then the compiled call
+        return step()
 
     def _threaded(self, call: Any, args: tuple) -> int:
         numba.set_num_threads(self.threads)

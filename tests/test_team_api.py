@@ -4,6 +4,9 @@ solve, leaving the state as it was."""
 
 from __future__ import annotations
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 
@@ -318,3 +321,23 @@ def test_step_is_the_solve_on_the_buffers(threads):
     assert stepped.periods == periods
     stepped.copy_in(*data(qps[3]))
     assert stepped.step() == 0 and stepped.solve() is stepped.x
+
+
+def test_the_step_call_keeps_the_memory_it_works_on():
+    """A serial team's `step` is a compiled call on the addresses of its workspace: the call
+    keeps that memory alive after the team itself is gone, and keeps solving on it."""
+    qps = path(2)
+    team = NetworkTeam(qps[0].ms)
+    team.copy_in(*data(qps[0]))
+    team.step()
+    step, B, x = team.step, weakref.ref(team.B), team.x.copy()
+    team.copy_in(*data(qps[1]))
+    del team
+    gc.collect()
+    assert B() is not None and step() == 0
+    other = NetworkTeam(qps[0].ms)
+    for qp in qps:
+        other.solve(*data(qp))
+    assert not np.array_equal(other.x, x)  # the second period's answer, in the kept memory
+    y, x_at = other.at[:2]
+    np.testing.assert_array_equal(B()[y:x_at], other.lam)
