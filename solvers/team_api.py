@@ -49,6 +49,7 @@ import numpy as np
 from numba import types
 from numba.core.registry import CPUDispatcher
 
+from solvers import _peer_calls as peer_calls
 from solvers import _team_calls as calls
 from solvers import _team_kernels as team
 from solvers._dispatch import READ, compiled, given
@@ -87,7 +88,7 @@ class TeamBuffers:
     #: The compiled call `load` makes on the buffers' own data (each team sets its own).
     own_call: CPUDispatcher | None = None
     #: The library's data after the input buffers in `store`: None (none), "dense" (A, bu,
-    #: bl: `solvers._team_calls.dense_at`) or "sparse" (Ax, rhs: `sparse_at`; `negated`:
+    #: bl: `solvers._peer_calls.dense_at`) or "sparse" (Ax, rhs: `sparse_at`; `negated`:
     #: Clarabel's layout).
     parts: str | None = None
     negated = False
@@ -129,9 +130,9 @@ class TeamBuffers:
         its end last: `dense_at`'s, `sparse_at`'s, or (end,) for none."""
         kn, N = self.k * self.n, sum(self.ms)
         if self.parts == "dense":
-            return calls.dense_at(end, kn, N)
+            return peer_calls.dense_at(end, kn, N)
         if self.parts == "sparse":
-            return calls.sparse_at(end, kn, N, self.n, self.negated)
+            return peer_calls.sparse_at(end, kn, N, self.n, self.negated)
         return (end,)
 
     def _library_parts(self) -> tuple[np.ndarray, ...]:
@@ -270,11 +271,21 @@ class NetworkTeam(TeamBuffers):
         self.own_call = calls.solve_own if threads is None else calls.solve_own_parallel
         self._given = calls.solve_given if threads is None else calls.solve_given_parallel
         self._rest = (B, self.W)  # the compiled calls' workspace: every buffer is in B
-        #: B's address and size, W's address and k: the workspace for a call on `address`
-        #: (`solvers._team_calls.workspace_at`), whose caller keeps this team (or `_where`).
+        self._locate()
+
+    def _locate(self) -> None:
+        """`address`: of B's address and size, W's address and k, the workspace of a call on
+        addresses (`solvers._team_calls.workspace_at`), whose caller keeps this team alive."""
+        B = self.B
         self._where = np.array([B.ctypes.data, B.size, self.W.ctypes.data, self.k],
                                dtype=np.int64)
         self.address = self._where.ctypes.data
+
+    def __reduce__(self) -> tuple:
+        """A copy (pickle, copy.deepcopy) is a new team of this shape holding a copy of this
+        workspace (the options, the history, the buffers: all in B), its views and addresses
+        its own memory's."""
+        return _copied_team, (type(self), self.ms, self.n, self.threads, self.B.copy())
 
     def _buffers(self, width: int) -> tuple[np.ndarray, ...]:
         """The workspace (B holding the input buffers, W) and J, v, lower, upper as views of
@@ -378,6 +389,14 @@ class NetworkTeam(TeamBuffers):
     def result(self) -> TeamResult:
         """This period's answer, kept (one copy of the answer block; the rest on access)."""
         return TeamResult(self.B[:self.end].copy(), self.at, self.k)
+
+
+def _copied_team(cls: type[NetworkTeam], ms: tuple[int, ...], n: int, threads: int | None,
+                 B: np.ndarray) -> NetworkTeam:
+    """`NetworkTeam.__reduce__`'s copy: a new team with workspace B."""
+    team = cls(ms, n, threads=threads)
+    team.B[:] = B
+    return team
 
 
 class TeamResult:

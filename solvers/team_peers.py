@@ -41,7 +41,7 @@ import osqp
 import scipy.sparse as sp
 from proxsuite import proxqp
 
-from solvers import _team_calls as calls
+from solvers import _peer_calls as peer_calls
 from solvers import make
 from solvers.base import Tolerance, clock_status
 from solvers.clarabel_ import STATUS as CLARABEL_STATUS
@@ -113,7 +113,7 @@ class OsqpTeam(_PeerTeam):
     (the wrapper's, `solvers.osqp_`)."""
 
     solver_name = "osqp"
-    own_call, parts = calls.sparse_own, "sparse"
+    own_call, parts = peer_calls.sparse_own, "sparse"
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  time_limit_s: float | None = None, **options: Any) -> None:
@@ -125,7 +125,7 @@ class OsqpTeam(_PeerTeam):
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
-        self.load(calls.sparse_given, J, v, lower, upper)
+        self.load(peer_calls.sparse_given, J, v, lower, upper)
         x0, y0 = self.start()  # before the clock, as the wrapper's `prepare` makes it
         if x0 is None:  # cold means cold: zero, not OSQP's last iterate
             x0, y0 = np.zeros(self.N), np.zeros(self.kn + self.N)
@@ -152,7 +152,7 @@ class ProxqpTeam(_PeerTeam):
     (ProxQP has no time limit); options: ProxQP's settings (the wrapper's)."""
 
     solver_name = "proxsuite"
-    own_call, parts = calls.dense_own, "dense"
+    own_call, parts = peer_calls.dense_own, "dense"
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  time_limit_s: float | None = None, **options: Any) -> None:
@@ -163,7 +163,7 @@ class ProxqpTeam(_PeerTeam):
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
-        code = self.load(calls.dense_given, J, v, lower, upper)
+        code = self.load(peer_calls.dense_given, J, v, lower, upper)
         N, guess = self.N, proxqp.InitialGuess
         x0, y0 = self.start()  # before the clock, as the wrapper's `prepare` makes it
         t0 = time.perf_counter()
@@ -198,7 +198,7 @@ class ClarabelTeam(_PeerTeam):
     Clarabel's settings (the wrapper's)."""
 
     solver_name = "clarabel"
-    own_call, parts, negated = calls.sparse_own, "sparse", True
+    own_call, parts, negated = peer_calls.sparse_own, "sparse", True
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  time_limit_s: float | None = None, **options: Any) -> None:
@@ -209,7 +209,7 @@ class ClarabelTeam(_PeerTeam):
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
-        self.load(calls.sparse_given, J, v, lower, upper)
+        self.load(peer_calls.sparse_given, J, v, lower, upper)
         t0 = time.perf_counter()
         if self.solver is None or not self.solver.is_data_update_allowed():
             cones = [clarabel.ZeroConeT(self.kn), clarabel.NonnegativeConeT(2 * self.N)]
@@ -236,7 +236,7 @@ class DaqpTeam(TeamBuffers):
     settings: DAQP's own (default primal_tol = dual_tol = tol).
     """
 
-    own_call, parts = calls.dense_own, "dense"
+    own_call, parts = peer_calls.dense_own, "dense"
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  **settings: Any) -> None:
@@ -260,7 +260,7 @@ class DaqpTeam(TeamBuffers):
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
-        code = self.load(calls.dense_given, J, v, lower, upper)
+        code = self.load(peer_calls.dense_given, J, v, lower, upper)
         if not self._set:
             flag, _ = self.model.setup(self.H, self.f, self.A, self.bu, self.bl, self.sense)
             if flag < 0:  # e.g. -6: an overdetermined start (fixed joints); no answer

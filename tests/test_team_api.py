@@ -4,7 +4,9 @@ solve, leaving the state as it was."""
 
 from __future__ import annotations
 
+import copy
 import gc
+import pickle
 import weakref
 
 import numpy as np
@@ -321,6 +323,30 @@ def test_step_is_the_solve_on_the_buffers(threads):
     assert stepped.periods == periods
     stepped.copy_in(*data(qps[3]))
     assert stepped.step() == 0 and stepped.solve() is stepped.x
+
+
+def test_a_copied_team_solves_on_its_own_memory():
+    """A pickled or deep-copied team (fresh, or after a step) solves on its own workspace, with
+    the original's options and history, and leaves the original's memory alone."""
+    qps = path(2)
+    fresh = NetworkTeam(qps[0].ms, tol=1e-9, cold_start="least-norm")
+    used = NetworkTeam(qps[0].ms, tol=1e-9, cold_start="least-norm")
+    used.copy_in(*data(qps[0]))
+    used.step()
+    for original in (fresh, used):
+        before = original.B.copy()
+        twins = [pickle.loads(pickle.dumps(original)), copy.deepcopy(original)]
+        for twin in twins:
+            assert twin.address != original.address and not np.shares_memory(twin.B, before)
+            twin.copy_in(*data(qps[1]))
+            assert twin.step() == 0 and twin.x.any()
+            np.testing.assert_array_equal(original.B, before)
+        original.copy_in(*data(qps[1]))
+        original.step()
+        for twin in twins:  # the same answer from the same history
+            np.testing.assert_array_equal(twin.x, original.x)
+            np.testing.assert_array_equal(twin.lam, original.lam)
+            assert (twin.iterations, twin.periods) == (original.iterations, original.periods)
 
 
 def test_the_step_call_keeps_the_memory_it_works_on():
