@@ -163,6 +163,22 @@ class Thin(Contender):
         self.failed += self.team.status != "optimal"
 
 
+class CodeWarmed(Thin):
+    """The network's call on buffers right after an untimed `step()` of another team of the
+    same shape (a diagnostic): its code back in the caches, its own data not."""
+
+    def __init__(self, name: str, tol: float = TOL) -> None:
+        super().__init__(name, NetworkTeam, buffers=True, tol=tol)
+        self.other: NetworkTeam | None = None
+
+    def load(self, qp: CoopQP, warm: bool) -> None:
+        super().load(qp, warm)
+        if self.other is None:
+            self.other = NetworkTeam(qp.ms, qp.n, tol=self.tol)
+            self.other.copy_in(list(qp.jacobians), qp.targets, list(qp.lower), list(qp.upper))
+        self.other.step()
+
+
 class Path_(Contender):
     """The full path: `solvers.make(name, "high").solve(qp, warm)`."""
 

@@ -65,6 +65,7 @@ from benchmarks.contenders import (  # noqa: E402
     LEAST_NORM,
     RAW,
     TOL,
+    CodeWarmed,
     Contender,
     Kernel,
     Path_,
@@ -258,6 +259,22 @@ def warm_caches(qps: list[CoopQP], passes: int, name: str, bound: float) -> None
     whole_goals(times, peer, name, bound)
 
 
+def code_warmed(qps: list[CoopQP]) -> None:
+    """A diagnostic of case (a)'s race: how much of the network's call on buffers is its code
+    coming back into the caches (the same call after an untimed call of another team)."""
+    cs = contenders() + [CodeWarmed("dualnet on buffers, code warm")]
+    times = race(qps, cs, 1, True)
+    print(f"\n(a, code warm) the race of (a) with the network's call on buffers also made right "
+          f"after an untimed step() of another team of the same shape (its code in the "
+          f"caches, its data not)   (load {os.getloadavg()[0]:.2f} at the end)")
+    for c in cs:
+        if c.name in ("daqp.Model raw", "dualnet thin (on buffers)",
+                      "dualnet on buffers, code warm"):
+            print(row(c.name, times[c.name], c.failed))
+    stat = interval(times["dualnet thin (on buffers)"], times["dualnet on buffers, code warm"])
+    print(f"  dualnet thin (on buffers) / the same, code warm: {x_ratio(stat)}")
+
+
 def whole_goals(times: dict, peer: str, name: str, bound: float) -> None:
     """The thin API's goal, like for like: the data in preallocated buffers before the clock
     on both sides (the raw `daqp.Model` call's protocol, and the network's on its buffers), and
@@ -382,8 +399,8 @@ def main() -> None:
     ap.add_argument("--big-periods", type=int, default=32, help="periods of case (d)")
     ap.add_argument("--scale", action="store_true", help="only the scale table")
     ap.add_argument("--ks", type=int, nargs="*", default=[1, 4, 16, 64, 256, 1024])
-    ap.add_argument("--only", choices=("a", "b", "c", "d", "k2"), nargs="*",
-                    help="only these cases")
+    ap.add_argument("--only", choices=("a", "b", "c", "d", "k2", "code"), nargs="*",
+                    help="only these cases (code: a diagnostic of (a), not in the default run)")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.2f}; python {platform.python_version()}; "
@@ -397,8 +414,11 @@ def main() -> None:
                 scale(args.ks, 16)
                 return
             start = int(round(args.start_s / 1e-3))
-            if "a" in only:
+            if "a" in only or "code" in only:
                 square = roll_out(paper_transport(), args.periods, 1e-3, start)
+            if "code" in only:
+                code_warmed(square)
+            if "a" in only:
                 case(f"(a) 5.1 square, k = 2, T_s = 1 ms, warm, {args.periods} periods from "
                      f"{args.start_s:g} s", square, 1, True, ("5.1 whole call, warm", 3.0))
                 warm_caches(square, 3, "5.1 whole call, warm, warm caches", 3.0)
