@@ -28,14 +28,17 @@ import numpy as np
 from numba import njit
 
 from solvers._team_kernels import (
+    ARMS,
     BAD_BOUND,
     BAD_J,
     BAD_V,
     CHECKS,
     COLD,
+    HEAD,
     INFEASIBLE,
     PERIODS,
     PREDICT,
+    SIZE,
     STATUS,
     TASK_DIM,
     W_COLUMNS,
@@ -244,12 +247,13 @@ def step_own(B, W):
 
 @njit(cache=True)
 def workspace_at(address):
-    """A team's workspace (B, W) from `address`: an int64 array of B's address and size, W's
-    address and k (`solvers.team_api.NetworkTeam.address`, whose caller keeps it alive)."""
-    where = array_at(address, 4, np.int64)
-    k = where[3]
-    return (array_at(where[0], where[1], np.float64),
-            array_at(where[2], W_COLUMNS * k, np.int64).reshape((k, W_COLUMNS)))
+    """A team's workspace (B, W) from B's address (`solvers.team_api.NetworkTeam.address`,
+    whose caller keeps the team alive): B's length and k from its header, W right after B
+    (`solvers._team_kernels.workspace`)."""
+    head = array_at(address, HEAD, np.float64)
+    size, k = int(head[SIZE]), int(head[ARMS])
+    return (array_at(address, size, np.float64),
+            array_at(address + 8 * size, W_COLUMNS * k, np.int64).reshape((k, W_COLUMNS)))
 
 
 @njit(cache=True)

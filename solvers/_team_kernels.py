@@ -86,7 +86,10 @@ X_SUM = 16
 #: The thin API's own state (`solvers._team_calls.solve_own`): the team's shape (task dimension
 #: n, m_max), the solves since its last cold start, and whether to check its buffers first.
 TASK_DIM, WIDTH, PERIODS, CHECKS = 17, 18, 19, 20
-HEAD = 21
+#: B's length and the team's k: W lies right after B in the same memory (`workspace`), so B's
+#: address alone locates both (`solvers._team_calls.workspace_at`).
+SIZE, ARMS = 21, 22
+HEAD = 23
 #: Columns of the team's layout W: arm i's m_i, its first column in x, a clock scratch pair.
 W_COLUMNS = 4
 
@@ -351,12 +354,17 @@ def workspace(ms: tuple[int, ...], n: int,
               inputs: bool = False) -> tuple[np.ndarray, np.ndarray, tuple]:
     """(B, W, offsets) for a team of arms with ms joints and task dimension n; `inputs`: B also
     holds the team's input buffers (`inputs_at`), so that one array carries a thin call's
-    data (numba's dispatch unboxes each array argument: ~0.1-0.5 us apiece)."""
+    data (numba's dispatch unboxes each array argument: ~0.1-0.5 us apiece). B and W are
+    views of one allocation, W (int64) right after B: one memory page less for a call to
+    touch (measured on the 5.1 square with the caches a heavy solver leaves: 0.25 us of a 6
+    us call), and B's address and header locate W."""
     k, size, width = len(ms), sum(ms), max(ms)
     at = layout(k, n, size, width)
-    B = np.zeros(inputs_at(k, n, size, width)[-1] if inputs else at[-1])
-    B[TASK_DIM], B[WIDTH] = n, width
-    W = np.zeros((k, W_COLUMNS), dtype=np.int64)
+    length = inputs_at(k, n, size, width)[-1] if inputs else at[-1]
+    memory = np.zeros(length + W_COLUMNS * k)  # float64 and int64: the same width
+    B = memory[:length]
+    B[TASK_DIM], B[WIDTH], B[SIZE], B[ARMS] = n, width, length, k
+    W = memory[length:].view(np.int64).reshape(k, W_COLUMNS)
     W[:, 0] = ms
     W[:, 1] = np.cumsum((0,) + tuple(ms))[:-1]
     return B, W, at

@@ -271,15 +271,9 @@ class NetworkTeam(TeamBuffers):
         self.own_call = calls.solve_own if threads is None else calls.solve_own_parallel
         self._given = calls.solve_given if threads is None else calls.solve_given_parallel
         self._rest = (B, self.W)  # the compiled calls' workspace: every buffer is in B
-        self._locate()
-
-    def _locate(self) -> None:
-        """`address`: of B's address and size, W's address and k, the workspace of a call on
-        addresses (`solvers._team_calls.workspace_at`), whose caller keeps this team alive."""
-        B = self.B
-        self._where = np.array([B.ctypes.data, B.size, self.W.ctypes.data, self.k],
-                               dtype=np.int64)
-        self.address = self._where.ctypes.data
+        #: B's address: the workspace of a call on it (`solvers._team_calls.workspace_at`),
+        #: whose caller keeps this team alive.
+        self.address = B.ctypes.data
 
     def __reduce__(self) -> tuple:
         """A copy (pickle, copy.deepcopy) is a new team of this shape holding a copy of this
@@ -350,7 +344,7 @@ class NetworkTeam(TeamBuffers):
         if self.threads is None:
             address = self.address
             step = functools.partial(compiled(calls.step_at, (address,)), address)
-            step.keeps = (self.B, self.W, self._where)  # the memory at those addresses
+            step.keeps = self.B  # the memory at that address (B's and W's)
         else:
             args = (self.B, self.W)
             step = functools.partial(self._threaded, compiled(calls.step_own_parallel, args),

@@ -297,6 +297,10 @@ def test_a_teams_buffers_are_disjoint_parts_of_one_array(team_class):
     assert spans[0][0] == lo and spans[-1][1] == hi  # the parts fill it from end to end
     assert all(a[1] == b[0] for a, b in zip(spans, spans[1:], strict=False))  # no gap, no overlap
     assert t._rest[0] is whole and sum(isinstance(a, np.ndarray) for a in t._rest) == 2
+    if team_class == "network":  # W right after B in the same memory, B's header naming
+        B, W = t.B, t.W            # its length and k: B's address alone locates both
+        assert W.ctypes.data == B.ctypes.data + B.nbytes and B.base is W.base
+        assert (B[team.SIZE], B[team.ARMS]) == (B.size, t.k) and t.address == B.ctypes.data
 
 
 @pytest.mark.parametrize("threads", [None, 2])
