@@ -411,9 +411,17 @@ def test_exact_reference_along_the_singular_task():
     # Newton iteration stalls
     ps = generator.problem_set("singular", count=40, period_s=0.01)
     assert len(ps) == 40 and all(it.feasible for it in ps if it.t <= 0.22)
+    def quadprog_finds(qp) -> bool:  # on writable copies: quadprog refuses read-only arrays
+        problem = qpsolvers.Problem(*(None if a is None else a.copy()
+                                      for a in qp.stacked().unpack()))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # a failure to run is no verdict
+            return qpsolvers.solve_problem(problem, solver="quadprog").found
+
+    assert quadprog_finds(ps[0].qp)
     for it in ps:  # certified answers, and infeasible verdicts that quadprog confirms
         if it.feasible:
             m = metrics.evaluate(it.qp, exact_solve(it.qp), it.solution, "high")
             assert m.primal_residual <= 1e-9, it.name
         else:
-            assert not qpsolvers.solve_problem(it.qp.stacked(), solver="quadprog").found, it.name
+            assert not quadprog_finds(it.qp), it.name
