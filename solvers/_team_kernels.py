@@ -3,10 +3,10 @@
 Every module i runs the single-module kernels of `solvers._dualnet_kernels` on its own slice of
 the team's padded arrays (J (k, n, m_max), bounds (k, m_max), targets (k, n); a padded joint has
 J = 0 and bounds [0, 0], so its output is exactly 0 and it adds exactly 0 to every sum: the
-trajectory is the unpadded module's). The per-shape workspace is two buffers, so numba's
-dispatch unboxes few arrays:
+trajectory is the unpadded module's). The per-shape workspace is two buffers in one piece of
+memory (W right after B), so numba's dispatch unboxes few arrays, or none (B's address):
 
-- ``B`` (float64, 1-D): the header (`TOL` .. `CHECKS`), then lambda (k n), x (sum m_i), mu
+- ``B`` (float64, 1-D): the header (`TOL` .. `ARMS`), then lambda (k n), x (sum m_i), mu
   (sum m_i), per-module iterations, codes, wall times and network times, then the scratch
   (lambda_{k-1} (k n) and theta (k m_max)). Everything up to the scratch is the team's answer:
   one copy of that block is the read-out. A thin API's workspace also holds the team's input
