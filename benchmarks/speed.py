@@ -389,6 +389,17 @@ def scale(ks: list[int], periods: int) -> None:
           "machine gives threads doing independent serial work)")
 
 
+def compiled_here() -> list[str]:
+    """The network's calls that numba compiled in this process rather than loaded from its
+    cache: in (a)'s race between two copies of the same call on buffers, the copy compiled in
+    that process ran 0.75-0.79x as fast as the copy loaded from the cache (two rounds), 0.99x
+    once both came from the cache."""
+    from solvers import _team_calls as calls
+
+    return [f.__name__ for f in (calls.step_at, calls.solve_packed, calls.solve_given)
+            if sum(f.stats.cache_misses.values())]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--periods", type=int, default=1500, help="periods of case (a)")
@@ -437,6 +448,10 @@ def main() -> None:
     print(f"\ngoals of the run ({time.perf_counter() - began:.0f} s in all, load "
           f"{os.getloadavg()[0]:.2f} at the end):")
     print("\n".join(GOALS) or "  none measured")
+    fresh = compiled_here()
+    if fresh:
+        print(f"  note: compiled in this run, not loaded from numba's cache: {', '.join(fresh)}; "
+              "their timings can be slow by up to 25%: run again")
 
 
 if __name__ == "__main__":
