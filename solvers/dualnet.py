@@ -214,8 +214,9 @@ class DualNet(Solver):
         self._call = None  # the compiled team kernel's entry (`_entry`), on first use
         self._teams: dict[tuple, NetworkTeam] = {}
         # The last Result of `solve`'s short path and its team, while the team's workspace
-        # still holds that Result's start for the next period (`_resumable`).
+        # still holds that Result's start for the next period (see `solve`).
         self._resume: tuple[Result, NetworkTeam] | None = None
+        self._extras_of = self._block_extras  # bound once: the short path's extras maker
 
     def _time_limit_changed(self) -> None:
         for net in getattr(self, "_teams", {}).values():
@@ -266,7 +267,7 @@ class DualNet(Solver):
 
     def _read(self, net: NetworkTeam) -> tuple[np.ndarray, list[float]]:
         """One copy of the answer block, and its header as Python floats."""
-        out = net.B[:net.end].copy()
+        out = net.answer.copy()
         return out, out[:team.HEAD].tolist()
 
     def _parts(self, net: NetworkTeam, out: np.ndarray, head: list[float]) -> tuple:
@@ -276,22 +277,13 @@ class DualNet(Solver):
         return (out[x:z], out[y:x], out[z:its], int(head[team.ITERATIONS]),
                 head[team.SOLVE_TIME], extras)
 
-    def _resumable(self, net: NetworkTeam, out: np.ndarray) -> bool:
-        """Whether the workspace, as the answer block `out` left it, already holds the start
-        the next period would write from this answer: lambda_k (the state the kernel left) and,
-        to extrapolate, lambda_{k-1} (which the guarded prediction keeps in B, `extrapolate`).
-        Not after a cold start (the kernel would start cold again) nor, to extrapolate, after a
-        solve without the prediction (the slot of lambda_{k-1} was not written)."""
-        return out.item(team.COLD) == 0.0 and (out.item(team.PREDICT) != 0.0 or
-                                               not self._extrapolate)
-
     def solve(self, qp: CoopQP, warm: Result | None = None) -> Result:
         """`Solver.solve`'s protocol on a short path once the team's shape has its workspace
         (the call a controller's loop makes: the template's own cost was 5-9x the kernel's at
         k <= 2): untimed, the start state written from `warm` (its y and the y before, checked
         in the compiled call as `WarmStart` checks them), unless `warm` is this path's own
-        last Result and the workspace still holds that start (`_resumable`: by identity, as
-        DAQP resumes its own last answer); timed, the one compiled team call; untimed, one
+        last Result and the workspace still holds that start (by identity, as DAQP resumes its
+        own last answer); timed, the one compiled team call; untimed, one
         copy of the answer block. A first shape, a failure, an answer that is not "optimal"
         with a finite x: the template's own path, whose rules decide them."""
         t0 = time.perf_counter()
@@ -317,7 +309,7 @@ class DualNet(Solver):
             return Result.failure("error", f"{type(exc).__name__}: {exc}",
                                   runtime=time.perf_counter() - t1, prepare_time=t1 - t0)
         t2 = time.perf_counter()
-        out = net.B[:net.end].copy()
+        out = net.answer.copy()
         if code != kernels.OPTIMAL:
             head = out[:team.HEAD].tolist()
             outcome = Outcome(STATUS_NAMES[int(head[team.STATUS])], *self._parts(net, out, head))
@@ -326,9 +318,15 @@ class DualNet(Solver):
         y, x, z, its = at[:4]  # as `_parts` reads them
         res = Result(out[x:z], True, "optimal", out[y:x], out[z:its],
                      int(out.item(team.ITERATIONS)), t2 - t1, out.item(team.SOLVE_TIME), t1 - t0,
-                     LazyExtras(self._block_extras, out, at, net.k),
+                     LazyExtras(self._extras_of, out, at, net.k),
                      None if warm is None else (warm.x, warm.y, warm.z_box))
-        if self._resumable(net, out):
+        # The workspace already holds the start the next period would write from this answer
+        # (resumable): lambda_k, the state the kernel left, and, to extrapolate, lambda_{k-1},
+        # which the guarded prediction keeps in B. Not after a cold start (the kernel would
+        # start cold again) nor, to extrapolate, after a solve without the prediction (the slot
+        # of lambda_{k-1} was not written).
+        if out.item(team.COLD) == 0.0 and (out.item(team.PREDICT) != 0.0 or
+                                           not self._extrapolate):
             self._resume = res, net
         return res
 

@@ -258,6 +258,9 @@ class NetworkTeam(TeamBuffers):
         y, x, z, its, codes, times, teps, self.end, prev, _, _ = self.at
         self._lam, self._x, self._mu = self.B[y:x], self.B[x:z], self.B[z:its]
         self._prev = self.B[prev:prev + self.k * self.n]
+        #: The answer block (header, lambda, x, mu, per-module counters): one copy of it keeps
+        #: a period's answer (`result`, `solvers.dualnet`).
+        self.answer = self.B[:self.end]
         self.threads = threads
         B = self.B
         B[team.TOL], B[team.GAP_TOL] = tol, tol / self.k
@@ -382,7 +385,7 @@ class NetworkTeam(TeamBuffers):
 
     def result(self) -> TeamResult:
         """This period's answer, kept (one copy of the answer block; the rest on access)."""
-        return TeamResult(self.B[:self.end].copy(), self.at, self.k)
+        return TeamResult(self.answer.copy(), self.at, self.k)
 
 
 def _copied_team(cls: type[NetworkTeam], ms: tuple[int, ...], n: int, threads: int | None,
