@@ -59,7 +59,7 @@ SHAPE = 5
 NOT_FINITE = -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _fits(Js, v, los, his, J, W):
     """Whether k parts J_i (n, m_i), bounds (m_i,) and v (n,) or (k, n) fit the team."""
     k, n, _ = J.shape
@@ -98,7 +98,7 @@ def load_arms(Js, v, los, his, J, lo, hi, V, W):
     return check_inputs(J, lo, hi, V, W)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def arms(S, W, n, width, start):
     """Views of the team's input buffers in one float64 array S from `start` (`arms_at`): J,
     lower, upper, v; and where they end."""
@@ -108,7 +108,7 @@ def arms(S, W, n, width, start):
             S[hi0:v0].reshape((k, width)), S[v0:end].reshape((k, n)), end)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def buffers(B, W):
     """The team's own input buffers in its workspace B (`inputs_at`): J, lower, upper, v."""
     k, n, width = W.shape[0], int(B[TASK_DIM]), int(B[WIDTH])
@@ -117,7 +117,7 @@ def buffers(B, W):
     return J, lo, hi, V
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def begin(J, B, W):
     """The start state from the history of B[PERIODS] solves since the last cold start: 0
     (lambda = 0), 1 (lambda_k, which becomes lambda_{k-1}) or more (the guarded prediction)."""
@@ -133,7 +133,7 @@ def begin(J, B, W):
     B[COLD] = 1.0 if periods == 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def ended(B):
     """The team's status code; the history grows by this solve (restarts after infeasible)."""
     status = int(B[STATUS])
@@ -166,7 +166,7 @@ def solve_given_parallel(Js, v, los, his, B, W):
     return ended(B)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def solve_own(B, W):
     """`solve_given` on the data already in the buffers (B[CHECKS]: `check_inputs` first)."""
     J, lo, hi, V = buffers(B, W)
@@ -211,7 +211,7 @@ def solve_packed_parallel(D, address):
     return int(B[STATUS]) if math.isfinite(B[X_SUM]) else NOT_FINITE
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def fault_words(kind):
     """The words before and after the arm's index in the sentence of a `check_inputs` fault
     kind (the one place of these sentences: `step_own` raises them, `solvers.team_api`
@@ -225,7 +225,7 @@ def fault_words(kind):
     return "lower > upper for arm ", ""
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _raised(code):
     """A status code (>= 0) as it is; a fault's ValueError sentence raised (code: -(8 i +
     kind))."""
@@ -236,7 +236,7 @@ def _raised(code):
     return code
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def step_own(B, W):
     """`solve_own` as the whole call of a controller that writes the buffers itself: its
     status code, bad data raising its sentence here, so the call from Python is this compiled
@@ -245,7 +245,7 @@ def step_own(B, W):
     return _raised(solve_own(B, W))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def workspace_at(address):
     """A team's workspace (B, W) from B's address (`solvers.team_api.NetworkTeam.address`,
     whose caller keeps the team alive): B's length and k from its header, W right after B
@@ -269,7 +269,7 @@ def step_own_parallel(B, W):
     return _raised(solve_own_parallel(B, W))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _finite(a, size):
     if a.size != size:
         return False

@@ -24,6 +24,16 @@ Time limit (``B[LIMIT]`` seconds, 0: none): each module checks the clock between
 `CHUNK` steps (a multiple of CERT_EVERY: the certificate checks fall on the same steps, so the
 trajectory is that of one unchunked run) and stops with code TIME_LIMIT once past the deadline
 (the kernel's start plus the limit).
+
+The functions between a compiled entry (`team` and `solvers._team_calls`' calls) and the
+single-module kernels are inlined into it at numba's IR (``inline="always"``): a call between
+two compiled functions is a real call (each array passed as its separate fields, an error
+status checked on return), inlined LLVM optimises the path as one function. On the 5.1 square
+in the race of `benchmarks/speed.py` (the caches a heavy solver leaves) the call on buffers ran
+1.29-1.38x as fast with them inlined, bit-identical (an A/B in one race against a copy of the
+modules before, itself 0.90-1.01x the repository's copy). The single-module kernels of
+`solvers._dualnet_kernels` stay calls: inlining the n = 3 Euler functions too gave another
+1.13x but took 450 s to compile the thin calls (35 s without).
 """
 
 from __future__ import annotations
@@ -185,14 +195,14 @@ def inputs_at(k, n, size, width):
     return arms_at(layout(k, n, size, width)[-1], k, n, width)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _integrate(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter, rk):
     if rk:
         return rk4(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter)
     return euler(J, v, lo, hi, lam, theta, tol, gap_tol, alpha, max_iter)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def run_module(J, v, lo, hi, lam, prev, theta, B, deadline, ts):
     """One module from its start state lam (in place): the guarded prediction from prev when
     B[PREDICT], then Euler (or RK4) steps in chunks. Returns (iterations, code, alpha)."""
@@ -222,7 +232,7 @@ def run_module(J, v, lo, hi, lam, prev, theta, B, deadline, ts):
     return done, code, alpha
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _module(i, J, lo, hi, V, B, W, deadline, at):
     """Module i of the team: run it, then write x_i, mu_i (eq. 9) and its counters into B."""
     k, n, width = J.shape
@@ -247,7 +257,7 @@ def _module(i, J, lo, hi, V, B, W, deadline, at):
     B[teps0 + i] = done * alpha
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def summarise(B, k, at):
     """The team's status (infeasible > time_limit > max_iter > optimal), iterations and
     network time (the slowest module's: modules run side by side) and latency."""
@@ -271,7 +281,7 @@ def summarise(B, k, at):
     B[X_SUM] = total
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def team(J, lo, hi, V, B, W):
     """All k modules one after another (one processor), in place on the workspace B, W.
 
@@ -280,7 +290,7 @@ def team(J, lo, hi, V, B, W):
     _team(bare(J), bare(lo), bare(hi), bare(V), bare(B), bare(W))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _team(J, lo, hi, V, B, W):
     k, n, width = J.shape
     at = layout(k, n, W[k - 1, 0] + W[k - 1, 1], width)
@@ -292,7 +302,7 @@ def _team(J, lo, hi, V, B, W):
     B[SOLVE_TIME] = now(ts) - start
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _modules(first, end, J, lo, hi, V, B, W, deadline, at, ts, t):
     """Modules first .. end - 1 one after another; with B[MEASURE], module i's time is the
     span between two clock reads (ts: this thread's scratch), the first from t."""
