@@ -19,7 +19,12 @@ from typing import Any
 # passive unless the user chose (the network's threads: solvers._team_kernels)
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+from solvers import _kernel_cache
 from solvers.base import PRESETS, Result, Solver, Tolerance, get_preset
+
+# Before any kernel runs (numba loads a kernel's cached code at its first call): the cached
+# code of kernels whose sources changed is dropped.
+_kernel_cache.refresh()
 
 __all__ = ["PRESETS", "Result", "Solver", "Tolerance", "available", "check_names", "get_preset",
            "info", "make", "register", "unavailable"]

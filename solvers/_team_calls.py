@@ -15,9 +15,9 @@ A caller's parts come as per-arm tuples (J_i (n, m_i), bounds (m_i,)) or stacked
 are returned as codes, never raised: 8 i + kind for arm i (`SHAPE` or a kind of
 `check_inputs`), negated where a status code is returned otherwise.
 
-numba caches each function with its own file: after editing `solvers._team_kernels` or
-`solvers._dualnet_kernels`, delete the cache (solvers/__pycache__/*.nbi, *.nbc) so these
-calls are compiled again with the kernels they inline.
+numba stamps each cached function with its own file only, and these calls carry the kernels
+of `solvers._team_kernels` and `solvers._dualnet_kernels` in their code: `solvers._kernel_cache`
+drops every cached kernel when any of their sources changes.
 """
 
 from __future__ import annotations
