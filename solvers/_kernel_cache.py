@@ -20,16 +20,17 @@ PACKAGE = Path(__file__).resolve().parent
 STAMP = "kernels.stamp"
 
 
-def sources(package: Path = PACKAGE) -> list[Path]:
-    """The package's modules that compile with numba, by name."""
-    return sorted(p for p in package.glob("*.py") if b"numba" in p.read_bytes())
+def sources(package: Path = PACKAGE) -> dict[str, bytes]:
+    """The package's modules that compile with numba: name -> source, by name."""
+    texts = {p.name: p.read_bytes() for p in sorted(package.glob("*.py"))}
+    return {name: text for name, text in texts.items() if b"numba" in text}
 
 
-def digest(files: list[Path]) -> str:
+def digest(files: dict[str, bytes]) -> str:
     """One digest of the files' names and contents."""
     h = hashlib.sha256()
-    for p in files:
-        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    for name, text in files.items():
+        h.update(name.encode() + b"\0" + text + b"\0")
     return h.hexdigest()
 
 

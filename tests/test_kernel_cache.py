@@ -46,8 +46,7 @@ def test_a_kernel_source_change_drops_the_cached_kernels(tmp_path):
 
 def test_the_digest_covers_every_compiled_source(tmp_path):
     package, _ = _package(tmp_path)
-    names = [p.name for p in cache.sources(package)]
-    assert names == ["calls.py", "kernels.py"]
+    assert list(cache.sources(package)) == ["calls.py", "kernels.py"]
     before = cache.digest(cache.sources(package))
     (package / "calls.py").write_text("import numba  \n")  # one byte more
     assert cache.digest(cache.sources(package)) != before
@@ -57,5 +56,4 @@ def test_the_digest_covers_every_compiled_source(tmp_path):
 def test_the_package_cache_is_stamped_with_its_sources():
     stamp = cache.PACKAGE / "__pycache__" / cache.STAMP
     assert stamp.read_text() == cache.digest(cache.sources())
-    assert {"_dualnet_kernels.py", "_team_kernels.py", "_team_calls.py"} <= \
-        {p.name for p in cache.sources()}
+    assert {"_dualnet_kernels.py", "_team_kernels.py", "_team_calls.py"} <= set(cache.sources())
