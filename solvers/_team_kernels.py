@@ -31,7 +31,7 @@ two compiled functions is a real call (each array passed as its separate fields,
 status checked on return), inlined LLVM optimises the path as one function. On the 5.1 square
 in the race of `benchmarks/speed.py` (the caches a heavy solver leaves) the call on buffers ran
 1.29-1.38x as fast with them inlined, bit-identical (an A/B in one race against a copy of the
-modules before, itself 0.90-1.01x the repository's copy). The single-module kernels of
+modules before, itself 0.90-0.96x the repository's copy). The single-module kernels of
 `solvers._dualnet_kernels` stay calls: inlining the n = 3 Euler functions too gave another
 1.13x but took 450 s to compile the thin calls (35 s without).
 """
