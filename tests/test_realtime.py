@@ -16,7 +16,7 @@ from bench.analysis.realtime import closest, verdict_cells
 from bench.analysis.verdict import verdict_table
 from bench.cli.main import main
 from bench.measure.conditions import conditions, conditions_line, contention
-from bench.realtime import alloc, stats
+from bench.realtime import alloc, loop, stats
 from bench.realtime import run as rt_run
 from bench.realtime.cells import Cell, check_budget_frac, check_period, plan
 from bench.realtime.loop import run_ticks, summarize
@@ -160,6 +160,69 @@ def test_the_pre_run_cuts_a_cell_that_cannot_meet_the_deadline():
     assert t.can_meet and t.n == 30
 
 
+class _Spy(loop.TickRun):
+    """A TickRun that records its turns in `log` (its index, ticks run before the turn)."""
+
+    def __init__(self, log: list, index: int, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        self.log, self.index = log, index
+
+    def advance(self, count: int, settle: int = 0) -> bool:
+        self.log.append((self.index, self.i, settle))
+        return super().advance(count, settle)
+
+
+def _spies(cells, ticks: int, log: list) -> list:
+    return [_Spy(log, i, c, ticks, warmup=5, stop_early=False) for i, c in enumerate(cells)]
+
+
+def test_the_cells_of_a_group_take_turns_and_keep_every_tick():
+    """Turns of 10 ticks in a shuffled order: every cell runs before any cell ends, each keeps
+    all its ticks (the settling ones are run on top, not kept), and ends with its own loop's
+    statistics. Near misses: cells run one after another, settling ticks that were kept."""
+    cells = [Cell(TRANSPORT, "daqp", 1e-3), Cell(TRANSPORT, "dualnet", 1e-3)]
+    log: list = []
+    runs = _spies(cells, 40, log)
+    ended = list(loop.interleave(runs, turn=10, settle=3))
+    assert sorted(i for i, _ in ended) == [0, 1]
+    seq = [i for i, _, _ in log]
+    first = {i: seq.index(i) for i in (0, 1)}
+    last = {i: len(seq) - 1 - seq[::-1].index(i) for i in (0, 1)}
+    assert first[1] < last[0] and first[0] < last[1]  # both began before either ended
+    assert sum(a != b for a, b in zip(seq, seq[1:], strict=False)) >= 3  # turns
+    assert log[0][2] == 0 and all(cur[2] == (3 if cur[0] != prev[0] else 0)
+                                  for prev, cur in zip(log, log[1:], strict=False))
+    for run in runs:
+        t = run.ticks()
+        assert t.n == 40 and t.accurate.all() and np.all(t.call_s > 0)
+        # settling ticks after the 5 warm-up ones ran on top of the kept ones
+        settled = sum(max(0, at + s - max(at, 5)) for i, at, s in log if i == run.index)
+        assert run.i == 5 + 40 + settled and settled > 0
+
+
+def test_a_cell_that_raises_mid_turn_is_named_and_the_others_end():
+    cells = [Cell(TRANSPORT, "daqp", 1e-3), Cell(TRANSPORT, "daqp", 1e-3, budget_frac=0.4)]
+    runs = _spies(cells, 30, [])
+    real = runs[0]._tick
+
+    def breaks(keep: bool) -> None:
+        if runs[0].kept == 12:
+            raise RuntimeError("the solver fell over")
+        real(keep)
+
+    runs[0]._tick = breaks
+    ended = dict(loop.interleave(runs, turn=10, settle=0))
+    assert isinstance(ended[0], RuntimeError) and ended[1].ticks().n == 30
+
+
+def test_groups_are_a_team_and_period_and_threaded_cells_alone():
+    other = TeamSpec("tracking")
+    cells = [Cell(TRANSPORT, "daqp", 1e-3), Cell(TRANSPORT, "dualnet", 2e-3),
+             Cell(TRANSPORT, "dualnet-parallel", 1e-3), Cell(other, "daqp", 1e-3),
+             Cell(TRANSPORT, "dualnet", 1e-3, mode="fixed", iterations=2)]
+    assert rt_run.groups(cells) == [[cells[0], cells[4]], [cells[1]], [cells[2]], [cells[3]]]
+
+
 def test_the_trusted_qp_is_the_checked_one():
     from solvers.problem import CoopQP
 
@@ -206,21 +269,26 @@ def test_a_run_resumes_cell_by_cell(tmp_path, monkeypatch):
 
 
 def test_a_failing_cell_is_named_and_left_for_a_resume(tmp_path, monkeypatch):
-    real = rt_run.measure_any
+    """A group that raises (a worker that fell over) and a cell of a group that cannot start
+    are each named in meta.json and have no row; the group's other cells are measured."""
+    real = rt_run.group_rows
 
-    def flaky(job):
-        if job[0].period_s == 2e-3:
+    def flaky(cells, *args, **kw):
+        if cells[0].period_s == 2e-3:
             raise RuntimeError("a worker fell over")
-        return real(job)
+        return real(cells, *args, **kw)
 
     monkeypatch.setattr(rt_run, "PRERUN", 10)
     monkeypatch.setattr(rt_run, "AUDIT_QPS", 5)
-    monkeypatch.setattr(rt_run, "measure_any", flaky)
-    cells = [Cell(TRANSPORT, "daqp", 1e-3), Cell(TRANSPORT, "daqp", 2e-3)]
+    monkeypatch.setattr(rt_run, "group_rows", flaky)
+    cells = [Cell(TRANSPORT, "daqp", 1e-3), Cell(TRANSPORT, "no-such-solver", 1e-3),
+             Cell(TRANSPORT, "daqp", 2e-3)]
     path = rt_run.run(tmp_path, cells, 20, 10)
-    assert [r["period_s"] for r in csv.DictReader(path.open())] == ["0.001"]
+    assert [(r["solver"], r["period_s"]) for r in csv.DictReader(path.open())] == \
+        [("daqp", "0.001")]
     failed = json.loads((tmp_path / "meta.json").read_text())["failed_cells"]
-    assert len(failed) == 1 and "a worker fell over" in failed[0]
+    assert len(failed) == 2 and failed[0].startswith("transport/no-such-solver/0.001")
+    assert "a worker fell over" in failed[1]
 
 
 # --- allocations ----------------------------------------------------------------------------

@@ -207,11 +207,19 @@ def _head(meta: dict) -> list[str]:
                  f"fits the budget, {cfg.get('ticks_other', '?')} for the others, after "
                  f"{cfg.get('warmup', '?')} warm-up ticks; a cell stops early once its miss "
                  "rate's Wilson lower bound passes 1% (checked every 100 kept ticks from the "
-                 "200th; the first cells of the committed run were checked every 1000). "
-                 f"Status: {_took(meta)}.")
+                 f"200th). {_turns(cfg)}Status: {_took(meta)}.")
     if cfg.get("argv"):
         lines.append("Command: `dualnet-bench " + " ".join(cfg["argv"]) + "`.")
     return lines
+
+
+def _turns(cfg: dict) -> str:
+    """How the cells shared the machine (a run before turns measured them one by one)."""
+    if "turn" not in cfg:
+        return "Cells measured one after another. "
+    return (f"The cells of a team and period took turns of {cfg['turn']} ticks in a new "
+            f"random order each round, each turn after {cfg['settle']} ticks run but not kept "
+            "(threaded solvers alone, in their own process). ")
 
 
 def _took(meta: dict) -> str:

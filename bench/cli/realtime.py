@@ -184,7 +184,7 @@ def cmd_recommend(args: argparse.Namespace) -> int:
     from bench.analysis.verdict import verdict_markdown, verdict_table
     from bench.measure.conditions import conditions, conditions_line, contention
     from bench.realtime import cells as C
-    from bench.realtime.run import measure_any
+    from bench.realtime.run import group_rows, groups
 
     hz = _number(args.hz, float, "--hz")
     if not hz > 0:
@@ -201,10 +201,10 @@ def cmd_recommend(args: argparse.Namespace) -> int:
     if warning:
         print(f"note: {warning}")
     rows = []
-    for name in names:
-        row = measure_any((C.Cell(team, name, period, frac), ticks, max(300, ticks // 4), True))
-        _progress(row)
-        rows.append(row)
+    for group in groups([C.Cell(team, name, period, frac) for name in names]):
+        for row in group_rows(group, ticks, max(300, ticks // 4)):  # the solvers take turns
+            _progress(row)
+            rows.append(row)
     import pandas as pd
 
     cells = verdict_cells(pd.DataFrame(rows))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,11 @@ from solvers.base import get_preset
 WARMUP = 200
 #: Accuracy slack: a tick is accurate within this many times the preset's tolerance.
 SLACK = 10.0
+#: Ticks of a cell's turn when the cells of a team and period take turns (`interleave`), and
+#: the ticks before each turn that are run but not kept (another cell's code and data left
+#: the caches): turns of ~0.1-0.5 s at these rates, short beside the machine's changes of
+#: speed.
+TURN, SETTLE = 500, 20
 
 
 @dataclass
@@ -53,61 +59,120 @@ class Ticks:
     can_meet: bool = True
 
 
-def run_ticks(cell: Cell, ticks: int, warmup: int = WARMUP, stop_early: bool = True,
-              thin: bool = True, fewer: tuple[int, int] | None = None) -> Ticks:
-    """Run `warmup + ticks` ticks of `cell` (fewer once `stats.should_stop` says so, checked
-    every STOP_EVERY kept ticks when `stop_early`); `thin`: the team API where there is one
+class TickRun:
+    """One cell's closed loop, run in turns of ticks (`advance`), so that the cells of a team
+    and period can take turns (`interleave`); `ticks()` is what it kept.
+
+    `warmup + ticks` ticks in all (fewer once `stats.should_stop` says so, checked every
+    STOP_EVERY kept ticks when `stop_early`); `thin`: the team API where there is one
     (`bench.realtime.controllers`). `fewer` = (pre, other): after `pre` kept ticks, a cell
     whose median call is over the budget (it cannot meet the deadline) keeps `other` ticks
     in all (`Ticks.can_meet` says which)."""
-    if not (isinstance(ticks, int) and ticks >= 1):
-        raise ValueError(f"ticks must be a positive integer, got {ticks!r}.")
-    plant = Plant(cell.team.build())
-    T, budget = cell.period_s, cell.budget_s
-    tol = SLACK * get_preset(cell.preset).eps_abs
-    lap = max(1, int(math.floor(plant.lap_s / T + 1e-9)))
-    qp, _, _ = plant.tick(0.0)
-    ctl = controller(cell, qp, thin)
-    ctl.step(qp)  # compile-on-first-call stays out of every tick
-    ctl = controller(cell, qp, thin)  # and the history starts afresh
-    held = np.zeros(qp.size)
-    arr = {name: np.zeros(ticks) for name in ("call", "rt", "pos", "rot", "viol")}
-    its, ok = np.zeros(ticks, dtype=np.int64), np.zeros(ticks, dtype=bool)
-    kept, misses, stopped, can, limit = 0, 0, False, True, warmup + ticks
-    clock = time.perf_counter
-    start = clock()
-    for i in range(warmup + ticks):
-        if i >= limit:
-            break
-        j = i % lap
-        if j == 0 and i > 0:
+
+    def __init__(self, cell: Cell, ticks: int, warmup: int = WARMUP, stop_early: bool = True,
+                 thin: bool = True, fewer: tuple[int, int] | None = None) -> None:
+        if not (isinstance(ticks, int) and ticks >= 1):
+            raise ValueError(f"ticks must be a positive integer, got {ticks!r}.")
+        self.cell, self.warmup, self.stop_early, self.fewer = cell, warmup, stop_early, fewer
+        self.plant = plant = Plant(cell.team.build())
+        self.tol = SLACK * get_preset(cell.preset).eps_abs
+        self.lap = max(1, int(math.floor(plant.lap_s / cell.period_s + 1e-9)))
+        qp, _, _ = plant.tick(0.0)
+        controller(cell, qp, thin).step(qp)  # compile-on-first-call stays out of every tick
+        self.ctl = controller(cell, qp, thin)  # and the history starts afresh
+        self.held = np.zeros(qp.size)
+        self.arr = {name: np.zeros(ticks) for name in ("call", "rt", "pos", "rot", "viol")}
+        self.its, self.ok = np.zeros(ticks, dtype=np.int64), np.zeros(ticks, dtype=bool)
+        self.i, self.kept, self.misses, self.limit = 0, 0, 0, warmup + ticks
+        self.stopped, self.can, self.wall = False, True, 0.0
+
+    @property
+    def done(self) -> bool:
+        return self.stopped or self.i >= self.limit
+
+    def advance(self, count: int, settle: int = 0) -> bool:
+        """Up to `count` more ticks, after `settle` ticks run but not kept (the caches after
+        another cell's turn); whether the cell goes on."""
+        start = time.perf_counter()
+        for _ in range(settle):
+            if self.done:
+                break
+            self._tick(keep=False)
+        for _ in range(count):
+            if self.done:
+                break
+            self._tick(keep=self.i >= self.warmup)
+        self.wall += time.perf_counter() - start
+        return not self.done
+
+    def _tick(self, keep: bool) -> None:
+        plant, T, clock = self.plant, self.cell.period_s, time.perf_counter
+        j = self.i % self.lap
+        if j == 0 and self.i > 0:
             plant.reset()
         qp, pos, rot = plant.tick(j * T)
         t0 = clock()
-        x, runtime, iterations, _ = ctl.step(qp)
+        x, runtime, iterations, _ = self.ctl.step(qp)
         call = clock() - t0
         good = x is not None
         if good:
-            held = x
-        viol = plant.apply(qp, held, T)
-        if i < warmup:
-            continue
-        arr["call"][kept], arr["rt"][kept], its[kept] = call, runtime, iterations
-        arr["pos"][kept], arr["rot"][kept], arr["viol"][kept] = pos, rot, viol
-        ok[kept] = good and viol <= tol and plant.residual(qp, held) <= tol
-        misses += call > budget
-        kept += 1
-        if fewer and kept == fewer[0]:
-            can = bool(np.median(arr["call"][:kept]) <= budget)
-            limit = limit if can else warmup + max(fewer)
-        if stop_early and kept % stats.STOP_EVERY == 0 and stats.should_stop(misses, kept):
-            stopped = True
-            break
-    wall = clock() - start
-    cut = {k: v[:kept] for k, v in arr.items()}
-    return Ticks(cut["call"], cut["rt"], its[:kept], ok[:kept], cut["pos"], cut["rot"],
-                 cut["viol"], kept, stopped, (warmup + kept) / lap, wall, plant.sc.k, plant.n,
-                 ctl.api, can)
+            self.held = x
+        viol = plant.apply(qp, self.held, T)
+        self.i += 1
+        if not keep:
+            if self.i > self.warmup:  # a settling tick: the cell's ticks run one more
+                self.limit += 1
+            return
+        arr, n = self.arr, self.kept
+        arr["call"][n], arr["rt"][n], self.its[n] = call, runtime, iterations
+        arr["pos"][n], arr["rot"][n], arr["viol"][n] = pos, rot, viol
+        self.ok[n] = good and viol <= self.tol and plant.residual(qp, self.held) <= self.tol
+        self.misses += call > self.cell.budget_s
+        self.kept = n = n + 1
+        if self.fewer and n == self.fewer[0]:
+            self.can = bool(np.median(arr["call"][:n]) <= self.cell.budget_s)
+            self.limit = self.limit if self.can else self.i + max(self.fewer) - n
+        if self.stop_early and n % stats.STOP_EVERY == 0 and stats.should_stop(self.misses, n):
+            self.stopped = True
+
+    def ticks(self) -> Ticks:
+        """The kept ticks so far."""
+        n, plant = self.kept, self.plant
+        cut = {k: v[:n] for k, v in self.arr.items()}
+        return Ticks(cut["call"], cut["rt"], self.its[:n], self.ok[:n], cut["pos"], cut["rot"],
+                     cut["viol"], n, self.stopped, self.i / self.lap, self.wall, plant.sc.k,
+                     plant.n, self.ctl.api, self.can)
+
+
+def run_ticks(cell: Cell, ticks: int, warmup: int = WARMUP, stop_early: bool = True,
+              thin: bool = True, fewer: tuple[int, int] | None = None) -> Ticks:
+    """One cell's ticks, run alone (`TickRun`)."""
+    run = TickRun(cell, ticks, warmup, stop_early, thin, fewer)
+    run.advance(run.limit)
+    return run.ticks()
+
+
+def interleave(runs: Sequence[TickRun], turn: int = TURN, settle: int = SETTLE,
+               seed: int = 0) -> Iterator[tuple[int, TickRun | BaseException]]:
+    """Run the cells `runs` in turns of `turn` ticks, in a new random order each round, each
+    turn after `settle` ticks not kept (none where a cell follows its own turn): the machine's
+    changes of speed (this VM's run 1.5-2x apart for minutes) fall on every cell alike, as a
+    sequential run lets them decide a ranking. Yields (index, run) as each cell ends, or
+    (index, exception) for a cell whose tick raised (the others go on)."""
+    live, order, last = list(range(len(runs))), np.random.default_rng(seed), None
+    while live:
+        order.shuffle(live)
+        for i in list(live):
+            try:
+                going = runs[i].advance(turn, settle if last not in (None, i) else 0)
+            except Exception as exc:  # one cell's failure loses that cell, not its group
+                live.remove(i)
+                yield i, exc
+                continue
+            last = i
+            if not going:
+                live.remove(i)
+                yield i, runs[i]
 
 
 def _nanmax(x: np.ndarray) -> float:

@@ -1,12 +1,15 @@
-"""A real-time run: cells measured one by one into a resumable CSV, conditions in meta.json.
+"""A real-time run: cells measured into a resumable CSV, conditions in meta.json.
 
 Each cell's first PRERUN kept ticks are its pre-run: a solver whose median whole call there
 fits the budget can meet the deadline and gets `ticks` kept ticks, any other `ticks_other`
 (the pre-run's ticks among them); both stop
-early once the miss rate's Wilson lower bound passes 1% (`stats.should_stop`). A finished
-cell is one CSV row, written whole and fsynced; `resume` skips the rows already there, so an
-interrupted run loses at most the cell it was in. Threaded solvers run in a spawned process
-of their own with OMP_WAIT_POLICY=passive, so their spinning threads time no other solver.
+early once the miss rate's Wilson lower bound passes 1% (`stats.should_stop`). The cells of
+one team and period take turns, a few hundred ticks each (`bench.realtime.loop.interleave`), so
+that a change of the machine's speed during the run cannot rank them. A finished cell is one
+CSV row, written whole and fsynced as it ends; `resume` skips the rows already there, so an
+interrupted run loses at most the unfinished cells of the group it was in. Threaded solvers
+run alone, in a spawned process of their own with OMP_WAIT_POLICY=passive, so their spinning
+threads time no other solver.
 With `workers` >= 2 the cells run on a local Dask cluster (bench.run.executor.Dask).
 """
 
@@ -25,7 +28,7 @@ from bench.measure.conditions import conditions, contention, load_average
 from bench.realtime import alloc
 from bench.realtime.cells import KEY, THREADED, Cell
 from bench.realtime.controllers import controller
-from bench.realtime.loop import WARMUP, run_ticks, summarize
+from bench.realtime.loop import SETTLE, TURN, WARMUP, TickRun, Ticks, interleave, summarize
 from bench.realtime.teams import Plant
 from bench.run.store import ResultsLock, csv_line, results_dir, write_json
 
@@ -66,30 +69,71 @@ def _compiled(cells: Sequence[Cell]) -> dict | None:
     return {"team": cells[0].team.label, **alloc.compiled_allocations(qp)}
 
 
-def measure(cell: Cell, ticks: int, ticks_other: int, stop_early: bool = True) -> dict:
-    """One cell's CSV row: pre-run, kept ticks, tail statistics, allocation audit."""
-    t = run_ticks(cell, max(ticks, ticks_other), stop_early=stop_early,
-                  fewer=(min(PRERUN, ticks, ticks_other), ticks_other))
+def _row(cell: Cell, t: Ticks) -> dict:
+    """A finished cell's CSV row: tail statistics and its allocation audit."""
     row = summarize(cell, t)
     row.update(_audit(cell))
     return {c: row.get(c, "") for c in COLUMNS}
 
 
-def _measure_args(args: tuple) -> dict:
-    return measure(*args)
+def _tick_run(cell: Cell, ticks: int, ticks_other: int, stop_early: bool) -> TickRun:
+    return TickRun(cell, max(ticks, ticks_other), stop_early=stop_early,
+                   fewer=(min(PRERUN, ticks, ticks_other), ticks_other))
+
+
+def measure(cells: Sequence[Cell], ticks: int, ticks_other: int, stop_early: bool = True,
+            failed: list[str] | None = None) -> Iterator[dict]:
+    """The CSV rows of `cells`, taking turns (`bench.realtime.loop.interleave`), as each
+    cell ends: pre-run, kept ticks, tail statistics, allocation audit. A cell that raises is
+    named in `failed` (when given; else the error propagates) and has no row."""
+    def fault(cell: Cell, exc: BaseException) -> None:
+        if failed is None:
+            raise exc
+        failed.append(f"{'/'.join(cell.key)}: {type(exc).__name__}: {exc}")
+
+    runs, kept = [], []
+    for cell in cells:
+        try:
+            runs.append(_tick_run(cell, ticks, ticks_other, stop_early))
+            kept.append(cell)
+        except Exception as exc:  # a cell that cannot start loses that cell alone
+            fault(cell, exc)
+    for i, run in interleave(runs):
+        if isinstance(run, BaseException):
+            fault(kept[i], run)
+            continue
+        try:
+            yield _row(kept[i], run.ticks())
+        except Exception as exc:
+            fault(kept[i], exc)
+
+
+def groups(cells: Sequence[Cell]) -> list[list[Cell]]:
+    """The cells that take turns: those of one team and period, in the plan's order; a
+    threaded solver's cell alone (it runs in its own process)."""
+    together: dict[tuple, list[Cell]] = {}
+    for c in cells:
+        key = (c.key,) if c.solver in THREADED else (c.team.label, c.period_s)
+        together.setdefault(key, []).append(c)
+    return list(together.values())
+
+
+def _listed(args: tuple) -> list[dict]:
+    return list(measure(*args))
 
 
 def _passive_env() -> dict[str, str]:
     return {"OMP_WAIT_POLICY": "passive", "KMP_BLOCKTIME": "0"}
 
 
-def measure_isolated(cell: Cell, ticks: int, ticks_other: int, stop_early: bool = True) -> dict:
+def measure_isolated(cells: Sequence[Cell], ticks: int, ticks_other: int,
+                     stop_early: bool = True) -> list[dict]:
     """`measure` in a spawned process of its own, its OpenMP threads waiting passively."""
     saved = {k: os.environ.get(k) for k in _passive_env()}
     os.environ.update(_passive_env())
     try:
         with mp.get_context("spawn").Pool(1) as pool:
-            return pool.apply(measure, (cell, ticks, ticks_other, stop_early))
+            return pool.apply(_listed, ((cells, ticks, ticks_other, stop_early),))
     finally:
         for k, v in saved.items():
             if v is None:
@@ -98,10 +142,20 @@ def measure_isolated(cell: Cell, ticks: int, ticks_other: int, stop_early: bool 
                 os.environ[k] = v
 
 
-def measure_any(args: tuple) -> dict:
-    """`measure`, isolated for a threaded solver (a picklable entry for a pool)."""
-    cell = args[0]
-    return (measure_isolated if cell.solver in THREADED else measure)(*args)
+def group_rows(cells: Sequence[Cell], ticks: int, ticks_other: int, stop_early: bool = True,
+               failed: list[str] | None = None) -> Iterator[dict]:
+    """The rows of a group (`groups`) as its cells end: `measure`, or `measure_isolated` for
+    a threaded solver's cell (whose failure raises)."""
+    if any(c.solver in THREADED for c in cells):
+        yield from measure_isolated(cells, ticks, ticks_other, stop_early)
+    else:
+        yield from measure(cells, ticks, ticks_other, stop_early, failed)
+
+
+def measure_any(args: tuple) -> list[dict]:
+    """`group_rows` of (cells, ticks, ticks_other, stop_early) as a list (a picklable entry
+    for a pool)."""
+    return list(group_rows(*args))
 
 
 def _old_meta(path: Path) -> dict:
@@ -132,21 +186,23 @@ def _append(fd: int, row: dict) -> None:
 
 def _rows(cells: Sequence[Cell], ticks: int, ticks_other: int, workers: int,
           stop_early: bool, failed: list[str]) -> Iterator[dict]:
-    """The cells' rows as they finish; a cell that raises is named in `failed` and left
-    out (no row: a resume measures it again)."""
-    jobs = [(c, ticks, ticks_other, stop_early) for c in cells]
+    """The cells' rows as they finish, group by group (`groups`); a cell that raises is
+    named in `failed` and left out (no row: a resume measures it again)."""
+    jobs = [(g, ticks, ticks_other, stop_early) for g in groups(cells)]
     if workers <= 1:
         for job in jobs:
             try:
-                yield measure_any(job)
-            except Exception as exc:  # one cell's failure loses that cell, not the run
-                failed.append(f"{'/'.join(job[0].key)}: {type(exc).__name__}: {exc}")
+                yield from group_rows(*job, failed=failed)
+            except Exception as exc:  # one group's failure loses that group, not the run
+                failed.append(f"{'/'.join(job[0][0].key)} and its group: "
+                              f"{type(exc).__name__}: {exc}")
         return
     from bench.run.executor import Dask
 
     pool = Dask(workers)
     try:
-        yield from (row for _, row in pool.imap_unordered(measure_any, jobs))
+        for _, rows in pool.imap_unordered(measure_any, jobs):
+            yield from rows
     finally:
         pool.close()
 
@@ -171,7 +227,8 @@ def run(out: str | os.PathLike, cells: Sequence[Cell], ticks: int, ticks_other: 
                 "earlier_wall_s": before.get("wall_s", 0.0) + before.get("earlier_wall_s", 0.0),
                 "conditions": conditions(), "contention": warning,
                 "config": {**(config or {}), "ticks": ticks, "ticks_other": ticks_other,
-                           "prerun": PRERUN, "warmup": WARMUP, "workers": workers,
+                           "prerun": PRERUN, "warmup": WARMUP, "turn": TURN,
+                           "settle": SETTLE, "workers": workers,
                            "cells": len(cells), "resumed_with": len(done)}}
         write_json(meta_path, meta)
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW |
