@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.analysis.realtime import closest, verdict_cells
+from bench.analysis.realtime import closest, tails_table, verdict_cells
 from bench.analysis.verdict import verdict_table
 from bench.cli.main import main
 from bench.measure.conditions import conditions, conditions_line, contention
@@ -386,3 +386,7 @@ def test_realtime_quick_writes_its_structure(tmp_path, capsys):
     assert report.index("Recommendation") < report.index("## Tails")
     assert (tmp_path / "cdf_transport.png").is_file()
     assert (tmp_path / "report.html").is_file()
+    df = pd.read_csv(tmp_path / "cells.csv")  # the tails in one order, however cells ended
+    table = tails_table(df)
+    assert table.equals(tails_table(df.iloc[::-1].reset_index(drop=True)))
+    assert list(table["solver"]) == sorted(table["solver"]) and len(table) == 2

@@ -72,8 +72,13 @@ def _us(v) -> str:
 
 
 def tails_table(df: pd.DataFrame) -> pd.DataFrame:
-    """The tails of the whole call per cell, in us, with intervals, and the misses."""
+    """The tails of the whole call per cell, in us, with intervals, and the misses: team by
+    team in the run's order, then by period and solver (cells end in any order when they
+    take turns)."""
     d = df[df["mode"] == "tol"]
+    teams = {team: i for i, team in enumerate(dict.fromkeys(d["team"]))}
+    d = d.assign(_team=d["team"].map(teams)).sort_values(["_team", "period_s", "solver"],
+                                                         kind="stable")
     out = pd.DataFrame({
         "team": d["team"], "T (ms)": (d["period_s"] * 1e3).map("{:g}".format),
         "solver": d["solver"], "ticks": d["n"].astype(int).astype(str)
