@@ -23,9 +23,11 @@ bench: $(STAMP)
 	$(BIN)/dualnet-bench report results/
 	gzip -kf results/results.csv  # the committed copy (the CSV itself is ignored: 11 MB)
 
+# one pytest process per core, at most 4 (pytest-xdist): each compiles the numba kernels its
+# tests need on a fresh cache; on 2 cores 5-6 min from a fresh clone instead of 11
 test: $(STAMP)
-	@echo "==> running the tests (pytest; a few minutes on 2 cores)"
-	$(BIN)/python -m pytest -q
+	@echo "==> running the tests (pytest on up to 4 processes; a few minutes on 2 cores)"
+	$(BIN)/python -m pytest -q -n auto --maxprocesses=4 --dist worksteal
 
 docs: $(STAMP)  # every quoted command runs; every generated copy matches its committed file
 	$(BIN)/python docs/verify.py
