@@ -268,6 +268,18 @@ def test_a_run_resumes_cell_by_cell(tmp_path, monkeypatch):
         set(meta["conditions"])
 
 
+def test_groups_run_on_dask_workers_give_every_row(tmp_path, monkeypatch):
+    """--workers 2: each group is one job on a local Dask cluster, all its cells' rows come
+    back."""
+    monkeypatch.setattr(rt_run, "PRERUN", 10)
+    monkeypatch.setattr(rt_run, "AUDIT_QPS", 5)
+    cells = [Cell(TRANSPORT, "daqp", 1e-3), Cell(TRANSPORT, "dualnet", 1e-3),
+             Cell(TRANSPORT, "daqp", 2e-3)]
+    path = rt_run.run(tmp_path, cells, 20, 10, workers=2)
+    got = {(r["solver"], r["period_s"]) for r in csv.DictReader(path.open())}
+    assert got == {("daqp", "0.001"), ("dualnet", "0.001"), ("daqp", "0.002")}
+
+
 def test_a_failing_cell_is_named_and_left_for_a_resume(tmp_path, monkeypatch):
     """A group that raises (a worker that fell over) and a cell of a group that cannot start
     are each named in meta.json and have no row; the group's other cells are measured."""

@@ -54,8 +54,9 @@ def add_realtime(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-early-stop", action="store_true", help="run every tick, also once "
                    "a cell surely misses more than 1%% of deadlines")
     p.add_argument("--resume", action="store_true", help="keep the finished cells of --out")
-    p.add_argument("--workers", type=positive_int, default=1, help="cells in parallel on a "
-                   "local Dask cluster (default 1: in this process; timings need quiet cores)")
+    p.add_argument("--workers", type=positive_int, default=1, help="groups of cells (a team "
+                   "and period each) in parallel on a local Dask cluster (default 1: in this "
+                   "process; timings need quiet cores)")
     p.add_argument("--report-only", action="store_true", help="rewrite the report of --out")
     _common(p)
     p.set_defaults(func=cmd_realtime)
