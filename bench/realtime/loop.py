@@ -6,10 +6,10 @@ timed region: `runtime_s`; for the network, DAQP, OSQP, ProxQP and Clarabel the 
 their thin team API, `bench.realtime.controllers`), and holds the answer for one period (zero-order
 hold; where a solve returns no x, the last speeds are held). A lap is the scenario's
 trajectory; laps repeat it from the start configuration. The first `warmup` ticks are run but
-not kept. A tick meets its deadline when its whole call takes at most the budget; it is
-accurate when x satisfies the constraints of (5) to 10x the preset's tolerance (primal
-residual |J_i x_i - v_i|_inf and bound violation, recomputed here from x, never read from
-the status).
+not kept. The cells of a team and period take turns (`interleave`). A tick meets its deadline
+when its whole call takes at most the budget; it is accurate when x satisfies the constraints
+of (5) to 10x the preset's tolerance (primal residual |J_i x_i - v_i|_inf and bound violation,
+recomputed here from x, never read from the status).
 """
 
 from __future__ import annotations
@@ -156,9 +156,10 @@ def interleave(runs: Sequence[TickRun], turn: int = TURN, settle: int = SETTLE,
                seed: int = 0) -> Iterator[tuple[int, TickRun | BaseException]]:
     """Run the cells `runs` in turns of `turn` ticks, in a new random order each round, each
     turn after `settle` ticks not kept (none where a cell follows its own turn): the machine's
-    changes of speed (this VM's run 1.5-2x apart for minutes) fall on every cell alike, as a
-    sequential run lets them decide a ranking. Yields (index, run) as each cell ends, or
-    (index, exception) for a cell whose tick raised (the others go on)."""
+    changes of speed (this VM runs 1.5-2x faster or slower for minutes at a time) fall on
+    every cell alike, where cells run one after another let them decide a ranking. Yields
+    (index, run) as each cell ends, or (index, exception) for a cell whose tick raised (the
+    others go on)."""
     live, order, last = list(range(len(runs))), np.random.default_rng(seed), None
     while live:
         order.shuffle(live)

@@ -10,7 +10,7 @@ CSV row, written whole and fsynced as it ends; `resume` skips the rows already t
 interrupted run loses at most the unfinished cells of the group it was in. Threaded solvers
 run alone, in a spawned process of their own with OMP_WAIT_POLICY=passive, so their spinning
 threads time no other solver.
-With `workers` >= 2 the cells run on a local Dask cluster (bench.run.executor.Dask).
+With `workers` >= 2 the groups run on a local Dask cluster (bench.run.executor.Dask).
 """
 
 from __future__ import annotations
