@@ -101,6 +101,19 @@ def test_a_worker_that_dies_gives_error_rows_and_the_run_goes_on(doubles):
     assert len(fine) == 6 and all(r["status"] == "optimal" for r in fine)  # restarted worker
 
 
+def test_two_local_clusters_at_once_take_no_fixed_port():
+    """Two runs on one machine: the second scheduler's HTTP server finds a free port without
+    a warning (the default, 8787, is the first one's)."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        first, second = Dask(1), Dask(1)
+        first.close()
+        second.close()
+    assert not [w for w in seen if "already in use" in str(w.message)]
+
+
 def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
     """A closed loopback port (bound by this test, then closed): one line, exit 2, no file;
     how long the refusal takes is the connect timeout's business, not asserted here."""

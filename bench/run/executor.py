@@ -275,9 +275,12 @@ class Dask:
                 self.client = Client(address, timeout=timeout_s, set_as_default=False)
                 self._wait_for_workers(address, timeout_s)
             else:
+                # no dashboard; the scheduler's own HTTP server on a free port (its default,
+                # 8787, is taken by a second run on the machine: a warning)
                 self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
                                             processes=True, dashboard_address=None,
                                             worker_dashboard_address=None,
+                                            scheduler_kwargs={"dashboard_address": ":0"},
                                             silence_logs=logging.ERROR)
                 self.client = Client(self.cluster, set_as_default=False)
                 self.client.register_plugin(_die_with_run_plugin()(os.getpid()),
