@@ -85,7 +85,10 @@ def _vector(value: Any) -> np.ndarray:
 class TeamBuffers:
     """A team shape's input buffers (padded) and the copy of J, v, bounds into them."""
 
-    #: The compiled call `load` makes on the buffers' own data (each team sets its own).
+    #: The compiled calls `load` makes: on a caller's per-arm arrays (`given_call`, through
+    #: `solvers._dispatch.given`) and on the buffers' own data (`own_call`); each team sets its
+    #: own.
+    given_call: CPUDispatcher | None = None
     own_call: CPUDispatcher | None = None
     #: The library's data after the input buffers in `store`: None (none), "dense" (A, bu,
     #: bl: `solvers._peer_calls.dense_at`) or "sparse" (Ax, rhs: `sparse_at`; `negated`:
@@ -104,7 +107,6 @@ class TeamBuffers:
         self._Jv = [self.J[i, :, :m] for i, m in enumerate(self.ms)]
         self._lov = [self.lower[i, :m] for i, m in enumerate(self.ms)]
         self._hiv = [self.upper[i, :m] for i, m in enumerate(self.ms)]
-        self._ready = False  # whether `given` has compiled (and closed) this team's call
 
     def _buffers(self, width: int) -> tuple[np.ndarray, ...]:
         """J (k, n, m_max), v (k, n), lower and upper (k, m_max): views of one float64 array
@@ -189,15 +191,16 @@ class TeamBuffers:
                                  f"{part.shape}.")
             pairs.append((dst, part))
 
-    def load(self, given: CPUDispatcher, J: Any, v: Any, lower: Any, upper: Any) -> int:
+    def load(self, J: Any, v: Any, lower: Any, upper: Any) -> int:
         """The period's data (J None: the buffers as they are) checked and written on by one
-        compiled call: `given` on the caller's per-arm arrays, else `self._own` on the buffers
-        (`own_call`), both on `self._rest`; bad input raises its ValueError sentence. The
-        call's code (>= 0)."""
+        compiled call: `given_call` on the caller's per-arm arrays, else `own_call` on the
+        buffers, both on `self._rest`; bad input raises its ValueError sentence. The call's
+        code (>= 0). Once `given_call` is compiled for this team, `load` is `_quick`'s
+        closure."""
         code = None
         if J is not None:
             J, lower, upper = _seq(J), _seq(lower), _seq(upper)
-            code = self.given(given, J, v, lower, upper, self._rest)
+            code = self.given(J, v, lower, upper)
             if code is None:  # stacked, or not float64 arrays: copied in Python
                 self.copy_in(J, v, lower, upper)
         if code is None:
@@ -210,18 +213,42 @@ class TeamBuffers:
         self._own = compiled(self.own_call, args)  # once: then the entry itself
         return self._own(*args)
 
-    def given(self, kernel: CPUDispatcher, J: Any, v: Any, lower: Any, upper: Any,
-              rest: tuple) -> int | None:
-        """`kernel(J, v, lower, upper, *rest)` on per-arm tuples (`solvers._dispatch.given`);
-        None where they are not float64 arrays (the caller copies them in Python)."""
-        if self._ready:  # numba's dispatch closed for this kernel: straight to it
-            try:
-                return kernel(J, v, lower, upper, *rest)
-            except (TypeError, ValueError):  # not a compiled kind of input
-                pass
-        code = given(kernel, self.k, J, v, lower, upper, rest)
-        self._ready = self._ready or code is not None
+    def given(self, J: Any, v: Any, lower: Any, upper: Any) -> int | None:
+        """`given_call(J, v, lower, upper, *self._rest)` on per-arm tuples
+        (`solvers._dispatch.given`); None where they are not float64 arrays (the caller
+        copies them in Python)."""
+        code = given(self.given_call, self.k, J, v, lower, upper, self._rest)
+        if code is not None and "load" not in self.__dict__:
+            self.load = self._quick()
         return code
+
+    def _quick(self) -> Any:
+        """`load` once `given_call` is compiled for this team (numba's dispatch closed to the
+        kinds of input compiled): that call straight on the caller's arrays, the general
+        `load` for the rest (no arrays, or arrays of a kind not compiled). A closure: with
+        `NetworkTeam._quick_solve`, the method calls and attribute reads it saves were ~0.4 us
+        of the 5.1 team's whole call (3.6 us, warm caches)."""
+        call, rest, fault = self.given_call, self._rest, self.fault
+        general = type(self).load.__get__(self)
+
+        def load(J: Any, v: Any, lower: Any, upper: Any) -> int:
+            if J is None:
+                return general(J, v, lower, upper)
+            if type(J) is list:  # `_seq` written out: three calls fewer
+                J = tuple(J)
+            if type(lower) is list:
+                lower = tuple(lower)
+            if type(upper) is list:
+                upper = tuple(upper)
+            try:
+                code = call(J, v, lower, upper, *rest)
+            except (TypeError, ValueError):  # numba: not a compiled kind of input
+                return general(J, v, lower, upper)
+            if code < 0:
+                fault(code, J, v, lower, upper)
+            return code
+
+        return load
 
     def fault(self, code: int, J: Any, v: Any, lower: Any, upper: Any) -> None:
         """Raise the ValueError sentence of a compiled call's fault code (8 i + kind, negated):
@@ -272,7 +299,7 @@ class NetworkTeam(TeamBuffers):
         self.limit(time_limit_s)
         self.kernel = team.team if threads is None else team.team_parallel
         self.own_call = calls.solve_own if threads is None else calls.solve_own_parallel
-        self._given = calls.solve_given if threads is None else calls.solve_given_parallel
+        self.given_call = calls.solve_given if threads is None else calls.solve_given_parallel
         self._rest = (B, self.W)  # the compiled calls' workspace: every buffer is in B
         #: B's address: the workspace of a call on it (`solvers._team_calls.workspace_at`),
         #: whose caller keeps this team alive.
@@ -333,8 +360,25 @@ class NetworkTeam(TeamBuffers):
             return self._x
         if self.threads is not None:
             numba.set_num_threads(self.threads)
-        self.load(self._given, J, v, lower, upper)
+        elif "load" in self.__dict__:  # `given_call` compiled: from now on `_quick_solve`
+            self.solve = self._quick_solve()
+        self.load(J, v, lower, upper)
         return self._x
+
+    def _quick_solve(self) -> Any:
+        """A serial team's `solve` once its call on a caller's arrays is compiled: `load`'s
+        closure (`TeamBuffers._quick`) and `step`, returning x, with no method call between."""
+        load, x, net = self.load, self._x, self
+
+        def solve(J: Any = None, v: Any = None, lower: Any = None,
+                  upper: Any = None) -> np.ndarray:
+            if J is None:
+                net.step()
+            else:
+                load(J, v, lower, upper)
+            return x
+
+        return solve
 
     def step(self) -> int:
         """`solve()` on the buffers as they are, its answer left in them (`x`, `lam`): the

@@ -54,6 +54,12 @@ from solvers.team_api import TeamBuffers
 __all__ = ["ClarabelTeam", "DaqpTeam", "OsqpTeam", "ProxqpTeam"]
 
 
+def _calls(*dispatchers: Any) -> tuple[staticmethod, ...]:
+    """A team class's compiled calls as class attributes: read from an instance, a numba
+    dispatcher would otherwise bind as a method (it is a descriptor)."""
+    return tuple(staticmethod(d) for d in dispatchers)
+
+
 class _PeerTeam(TeamBuffers):
     """What the peers share: the wrapper's settings, the history of answers a warm start is
     predicted from, and the period's outcome."""
@@ -113,7 +119,8 @@ class OsqpTeam(_PeerTeam):
     (the wrapper's, `solvers.osqp_`)."""
 
     solver_name = "osqp"
-    own_call, parts = peer_calls.sparse_own, "sparse"
+    given_call, own_call = _calls(peer_calls.sparse_given, peer_calls.sparse_own)
+    parts = "sparse"
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  time_limit_s: float | None = None, **options: Any) -> None:
@@ -125,7 +132,7 @@ class OsqpTeam(_PeerTeam):
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
-        self.load(peer_calls.sparse_given, J, v, lower, upper)
+        self.load(J, v, lower, upper)
         x0, y0 = self.start()  # before the clock, as the wrapper's `prepare` makes it
         if x0 is None:  # cold means cold: zero, not OSQP's last iterate
             x0, y0 = np.zeros(self.N), np.zeros(self.kn + self.N)
@@ -152,7 +159,8 @@ class ProxqpTeam(_PeerTeam):
     (ProxQP has no time limit); options: ProxQP's settings (the wrapper's)."""
 
     solver_name = "proxsuite"
-    own_call, parts = peer_calls.dense_own, "dense"
+    given_call, own_call = _calls(peer_calls.dense_given, peer_calls.dense_own)
+    parts = "dense"
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  time_limit_s: float | None = None, **options: Any) -> None:
@@ -163,7 +171,7 @@ class ProxqpTeam(_PeerTeam):
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
-        code = self.load(peer_calls.dense_given, J, v, lower, upper)
+        code = self.load(J, v, lower, upper)
         N, guess = self.N, proxqp.InitialGuess
         x0, y0 = self.start()  # before the clock, as the wrapper's `prepare` makes it
         t0 = time.perf_counter()
@@ -198,7 +206,8 @@ class ClarabelTeam(_PeerTeam):
     Clarabel's settings (the wrapper's)."""
 
     solver_name = "clarabel"
-    own_call, parts, negated = peer_calls.sparse_own, "sparse", True
+    given_call, own_call = _calls(peer_calls.sparse_given, peer_calls.sparse_own)
+    parts, negated = "sparse", True
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  time_limit_s: float | None = None, **options: Any) -> None:
@@ -209,7 +218,7 @@ class ClarabelTeam(_PeerTeam):
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
-        self.load(peer_calls.sparse_given, J, v, lower, upper)
+        self.load(J, v, lower, upper)
         t0 = time.perf_counter()
         if self.solver is None or not self.solver.is_data_update_allowed():
             cones = [clarabel.ZeroConeT(self.kn), clarabel.NonnegativeConeT(2 * self.N)]
@@ -236,7 +245,8 @@ class DaqpTeam(TeamBuffers):
     settings: DAQP's own (default primal_tol = dual_tol = tol).
     """
 
-    own_call, parts = peer_calls.dense_own, "dense"
+    given_call, own_call = _calls(peer_calls.dense_given, peer_calls.dense_own)
+    parts = "dense"
 
     def __init__(self, ms: Sequence[int], n: int = 3, tol: float = 1e-6,
                  **settings: Any) -> None:
@@ -260,7 +270,7 @@ class DaqpTeam(TeamBuffers):
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
         """x of QP (5) for this period's data (None: the buffers as they are)."""
-        code = self.load(peer_calls.dense_given, J, v, lower, upper)
+        code = self.load(J, v, lower, upper)
         if not self._set:
             flag, _ = self.model.setup(self.H, self.f, self.A, self.bu, self.bl, self.sense)
             if flag < 0:  # e.g. -6: an overdetermined start (fixed joints); no answer

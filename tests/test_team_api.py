@@ -190,6 +190,30 @@ def test_any_layout_and_any_number_type_give_the_same_answer():
         assert other.iterations == ref.iterations
 
 
+@pytest.mark.parametrize("team_class", [NetworkTeam, DaqpTeam])
+def test_every_kind_of_call_after_the_compiled_one_is_the_same_solve(team_class):
+    """From its second call on per-arm arrays a team takes its short path
+    (`TeamBuffers._quick`, `NetworkTeam._quick_solve`): mixing that with the buffers (no
+    arguments), stacked arrays and lists of numbers along a path gives the bits of one kind
+    alone."""
+    qps = path(6, ms=(7, 7))
+    ref, mixed = team_class((7, 7)), team_class((7, 7))
+    for s, qp in enumerate(qps):
+        x = ref.solve(*data(qp)).copy()
+        J, v, lo, hi = data(qp)
+        if s == 2:
+            mixed.copy_in(J, v, lo, hi)
+            got = mixed.solve()
+        elif s == 3:
+            got = mixed.solve(np.stack(J), v, np.stack(lo), np.stack(hi))
+        elif s == 4:
+            got = mixed.solve([a.tolist() for a in J], v, lo, hi)
+        else:
+            got = mixed.solve(J, v, lo, hi)
+        assert np.array_equal(got, x), s
+        assert mixed.iterations == ref.iterations, s
+
+
 class Spy:
     """A daqp.Model's stand-in that records which parts each update hands over."""
 
@@ -337,16 +361,22 @@ def test_a_copied_team_solves_on_its_own_memory():
     used = NetworkTeam(qps[0].ms, tol=1e-9, cold_start="least-norm")
     used.copy_in(*data(qps[0]))
     used.step()
-    for original in (fresh, used):
+    quick = NetworkTeam(qps[0].ms, tol=1e-9, cold_start="least-norm")
+    for _ in range(2):  # its short path in place (`NetworkTeam._quick_solve`)
+        quick.solve(*data(qps[0]))
+    for original in (fresh, used, quick):
         before = original.B.copy()
         twins = [pickle.loads(pickle.dumps(original)), copy.deepcopy(original)]
         for twin in twins:
             assert twin.address != original.address and not np.shares_memory(twin.B, before)
-            twin.copy_in(*data(qps[1]))
-            assert twin.step() == 0 and twin.x.any()
+            if twin is twins[0]:  # the call on its buffers, and the whole call
+                twin.copy_in(*data(qps[1]))
+                assert twin.step() == 0
+            else:
+                assert twin.solve(*data(qps[1])) is twin.x
+            assert twin.x.any()
             np.testing.assert_array_equal(original.B, before)
-        original.copy_in(*data(qps[1]))
-        original.step()
+        original.solve(*data(qps[1]))
         for twin in twins:  # the same answer from the same history
             np.testing.assert_array_equal(twin.x, original.x)
             np.testing.assert_array_equal(twin.lam, original.lam)
