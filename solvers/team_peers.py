@@ -1,6 +1,7 @@
 """DAQP, OSQP, ProxQP and Clarabel on QP (5) as a control loop calls them, one object per team
-shape: the thin API of `solvers.team_api` (`NetworkTeam`) for the native peers, so that a
-controller's whole call is like for like across them.
+shape: the thin API of `solvers.team_api` (`NetworkTeam`) for the native peers, on the same
+buffers and checks (`solvers.team_buffers`), so that a controller's whole call is like for
+like across them.
 
     from solvers.team_peers import DaqpTeam, OsqpTeam
 
@@ -49,7 +50,7 @@ from solvers.daqp_ import STATUS as DAQP_STATUS
 from solvers.osqp_ import STATUS_BY_VALUE as OSQP_STATUS
 from solvers.problem import csc_pattern
 from solvers.proxsuite_ import STATUS as PROXQP_STATUS
-from solvers.team_api import TeamBuffers
+from solvers.team_buffers import TeamBuffers
 
 __all__ = ["ClarabelTeam", "DaqpTeam", "OsqpTeam", "ProxqpTeam"]
 
