@@ -163,6 +163,35 @@ class Thin(Contender):
         self.failed += self.team.status != "optimal"
 
 
+@numba.njit(cache=True)
+def _no_op(Js, v, los, his, B, W):
+    """numba's dispatch on a whole call's arguments, and nothing else."""
+    return 0
+
+
+class GivenCall(Thin):
+    """The network's whole call without the Python around it (a diagnostic): its compiled
+    call (`NetworkTeam.given_call`) straight on the caller's per-arm tuples and its workspace;
+    `dispatch`: a compiled no-op on the same arguments instead (numba's dispatch alone)."""
+
+    def __init__(self, name: str, dispatch: bool = False, tol: float = TOL) -> None:
+        super().__init__(name, NetworkTeam, tol=tol)
+        self.dispatch = dispatch
+
+    def load(self, qp: CoopQP, warm: bool) -> None:
+        super().load(qp, warm)
+        J, v, lo, hi = self.args
+        self.args = (tuple(J), v, tuple(lo), tuple(hi), self.team.B, self.team.W)
+        self.fn = _no_op if self.dispatch else self.team.given_call
+
+    def call(self) -> None:
+        self.fn(*self.args)
+
+    def keep(self) -> None:
+        if not self.dispatch:
+            super().keep()
+
+
 class CodeWarmed(Thin):
     """The network's call on buffers right after an untimed `step()` of another team of the
     same shape (a diagnostic): its code back in the caches, its own data not."""

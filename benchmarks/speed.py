@@ -67,6 +67,7 @@ from benchmarks.contenders import (  # noqa: E402
     TOL,
     CodeWarmed,
     Contender,
+    GivenCall,
     Kernel,
     Path_,
     RawClarabel,
@@ -275,6 +276,30 @@ def code_warmed(qps: list[CoopQP]) -> None:
     print(f"  dualnet thin (on buffers) / the same, code warm: {x_ratio(stat)}")
 
 
+def whole_parts(qps: list[CoopQP]) -> None:
+    """A diagnostic of case (a) with warm caches: what the network's thin whole call is made
+    of, from the medians of one race (`WARM_BLOCK` periods a turn): the Python around its
+    compiled call, numba's dispatch on the caller's arrays, the copy-in; and the whole-call
+    ratio against DAQP's if the network's call had no Python around it."""
+    cs = [RAW["daqp"](), *thin()[:3], GivenCall("dualnet given call, no Python"),
+          GivenCall("numba dispatch alone", dispatch=True)]
+    times = race(qps, cs, 3, True, block=WARM_BLOCK)
+    print(f"\n(a, whole call's parts) the periods of (a), 3 passes, {WARM_BLOCK} periods a "
+          f"turn (warm caches)   (load {os.getloadavg()[0]:.2f} at the end)")
+    for c in cs:
+        print(row(c.name, times[c.name], c.failed))
+    whole, given, alone, buffers = (median(times, name) * 1e6 for name in (
+        "dualnet thin (whole call)", "dualnet given call, no Python", "numba dispatch alone",
+        "dualnet thin (on buffers)"))
+    print(f"  differences of medians: Python around the compiled call {whole - given:.2f} us; "
+          f"numba's dispatch on the caller's 7 arrays and the workspace {alone:.2f} us; the "
+          f"copy-in and the rest beyond the call on buffers {given - alone - buffers:.2f} us; "
+          f"the call on buffers {buffers:.2f} us")
+    stat = interval(times["daqp thin (whole call)"], times["dualnet given call, no Python"])
+    print(f"  daqp thin (whole call) / dualnet given call, no Python: {x_ratio(stat)} (the "
+          f"whole-call ratio with no Python around the network's call)")
+
+
 def whole_goals(times: dict, peer: str, name: str, bound: float) -> None:
     """The thin API's goal, like for like: the data in preallocated buffers before the clock
     on both sides (the raw `daqp.Model` call's protocol, and the network's on its buffers), and
@@ -410,8 +435,9 @@ def main() -> None:
     ap.add_argument("--big-periods", type=int, default=32, help="periods of case (d)")
     ap.add_argument("--scale", action="store_true", help="only the scale table")
     ap.add_argument("--ks", type=int, nargs="*", default=[1, 4, 16, 64, 256, 1024])
-    ap.add_argument("--only", choices=("a", "b", "c", "d", "k2", "code"), nargs="*",
-                    help="only these cases (code: a diagnostic of (a), not in the default run)")
+    ap.add_argument("--only", choices=("a", "b", "c", "d", "k2", "code", "whole"), nargs="*",
+                    help="only these cases (code, whole: diagnostics of (a), not in the "
+                         "default run)")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.2f}; python {platform.python_version()}; "
@@ -425,10 +451,12 @@ def main() -> None:
                 scale(args.ks, 16)
                 return
             start = int(round(args.start_s / 1e-3))
-            if "a" in only or "code" in only:
+            if only & {"a", "code", "whole"}:
                 square = roll_out(paper_transport(), args.periods, 1e-3, start)
             if "code" in only:
                 code_warmed(square)
+            if "whole" in only:
+                whole_parts(square)
             if "a" in only:
                 case(f"(a) 5.1 square, k = 2, T_s = 1 ms, warm, {args.periods} periods from "
                      f"{args.start_s:g} s", square, 1, True, ("5.1 whole call, warm", 3.0))

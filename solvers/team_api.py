@@ -175,7 +175,7 @@ class NetworkTeam(TeamBuffers):
             return self._x
         if self.threads is not None:
             numba.set_num_threads(self.threads)
-        elif "load" in self.__dict__:  # `given_call` compiled: from now on `_quick_solve`
+        elif self.quick:  # `given_call` compiled: from now on `_quick_solve`
             self.solve = self._quick_solve()
         self.load(J, v, lower, upper)
         return self._x

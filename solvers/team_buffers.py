@@ -51,6 +51,7 @@ class TeamBuffers:
         self._Jv = [self.J[i, :, :m] for i, m in enumerate(self.ms)]
         self._lov = [self.lower[i, :m] for i, m in enumerate(self.ms)]
         self._hiv = [self.upper[i, :m] for i, m in enumerate(self.ms)]
+        self.quick = False  # whether `load` is `_quick`'s closure
 
     def _buffers(self, width: int) -> tuple[np.ndarray, ...]:
         """J (k, n, m_max), v (k, n), lower and upper (k, m_max): views of one float64 array
@@ -162,8 +163,8 @@ class TeamBuffers:
         (`solvers._dispatch.given`); None where they are not float64 arrays (the caller
         copies them in Python)."""
         code = given(self.given_call, self.k, J, v, lower, upper, self._rest)
-        if code is not None and "load" not in self.__dict__:
-            self.load = self._quick()
+        if code is not None and not self.quick:
+            self.load, self.quick = self._quick(), True
         return code
 
     def _quick(self) -> Any:
