@@ -291,10 +291,11 @@ def whole_parts(qps: list[CoopQP]) -> None:
     whole, given, alone, buffers = (median(times, name) * 1e6 for name in (
         "dualnet thin (whole call)", "dualnet given call, no Python", "numba dispatch alone",
         "dualnet thin (on buffers)"))
-    print(f"  differences of medians: Python around the compiled call {whole - given:.2f} us; "
-          f"numba's dispatch on the caller's 7 arrays and the workspace {alone:.2f} us; the "
-          f"copy-in and the rest beyond the call on buffers {given - alone - buffers:.2f} us; "
-          f"the call on buffers {buffers:.2f} us")
+    print(f"  differences of medians: the whole call {whole:.2f} us = the Python around the "
+          f"compiled call {whole - given:.2f} us + the compiled call {given:.2f} us; that call "
+          f"takes {given - buffers:.2f} us more than the call on buffers ({buffers:.2f} us): "
+          f"numba's dispatch on the caller's 7 arrays and the copy-in (numba's dispatch alone "
+          f"on all the call's arguments: {alone:.2f} us)")
     stat = interval(times["daqp thin (whole call)"], times["dualnet given call, no Python"])
     print(f"  daqp thin (whole call) / dualnet given call, no Python: {x_ratio(stat)} (the "
           f"whole-call ratio with no Python around the network's call)")
