@@ -307,11 +307,12 @@ def test_the_report_opens_with_the_verdict(written: tuple[Path, str]) -> None:
     assert verdict_at < text.index("## Measurement conditions") < text.index("## Preset")
     assert text.index("# dualnet-bench report") < verdict_at
     # at mid, warm: osqp calls take 0.1 ms x k + 2 us, dualnet's 0.202 ms (failing k = 8),
-    # pinv fails everything; a 1 kHz loop's 0.5 ms budget leaves k = 8 to none, 500 Hz's to osqp
-    assert ("- 1 kHz: dualnet for every family and k, except random m=6: k = 1: osqp; "
-            "k = 2-4: dualnet; k = 8: none\n") in text
-    assert ("- 500 Hz: dualnet for every family and k, except random m=6: k = 1: osqp; "
-            "k = 2-4: dualnet; k = 8: osqp\n") in text
+    # pinv fails everything; a 1 kHz loop's 0.5 ms budget leaves k = 8 to none, 500 Hz's to
+    # osqp; at k = 2 both take 0.202 ms: tied
+    assert ("- 1 kHz: dualnet ≈ osqp for every family and k, except random m=6: k = 1: osqp; "
+            "k = 2: dualnet ≈ osqp; k = 4: dualnet; k = 8: none\n") in text
+    assert ("- 500 Hz: dualnet ≈ osqp for every family and k, except random m=6: k = 1: osqp; "
+            "k = 2: dualnet ≈ osqp; k = 4: dualnet; k = 8: osqp\n") in text
     assert "| random m=6 | 4 | 1 kHz | dualnet 202 [202, 202] µs, 100% of 2 | osqp 402" in text
 
 

@@ -3,6 +3,7 @@ k, the one-screen Markdown. The cells here are hand-made TEST DATA (not measurem
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -48,7 +49,8 @@ def test_recommendation_names_the_first_solver_per_range_of_k():
 def test_changing_input_rows_changes_the_verdict():
     cells = _cells()
     before = recommendation(verdict_table(cells))
-    cells.loc[(cells["solver"] == "osqp") & (cells["k"] == 16), "p999_s"] = 500e-6
+    at = (cells["solver"] == "osqp") & (cells["k"] == 16)
+    cells.loc[at, ["p999_s", "p999_lo_s", "p999_hi_s"]] = 500e-6, 450e-6, 550e-6
     after = recommendation(verdict_table(cells))
     assert after != before
     assert after == ["random, 1 kHz: k <= 16: daqp; k >= 32: osqp"]
@@ -160,3 +162,48 @@ def test_summary_names_the_usual_winner_and_the_exceptions():
     cells.loc[4, "accurate"] = False  # the near miss: nobody left at k = 64
     assert summary(verdict_table(cells)) == [
         "1 kHz: daqp for every family and k, except random: k = 8: daqp; k = 64: none"]
+
+
+def _tied(first_hi: float, second_lo: float, third_lo: float = 1.0) -> pd.DataFrame:
+    """Three solvers of one cell: daqp first (p99.9 10 us), osqp second (12 us) and clarabel
+    third (14 us), with the given interval ends (s)."""
+    rows = [_cell("daqp", 2, 10e-6), _cell("osqp", 2, 12e-6), _cell("clarabel", 2, 14e-6)]
+    rows[0]["p999_hi_s"], rows[1]["p999_lo_s"], rows[2]["p999_lo_s"] = (first_hi, second_lo,
+                                                                          third_lo)
+    for row in rows[1:]:
+        row["p999_hi_s"] = 20e-6
+    return pd.DataFrame(rows)
+
+
+@pytest.mark.parametrize("second_lo, tied", [(11e-6, True), (11.5e-6, True),
+                                             (np.nextafter(11.5e-6, 1.0), False)])
+def test_a_second_solver_whose_interval_reaches_the_first_is_tied(second_lo, tied):
+    """First place names every solver whose p99.9 interval reaches the first's (its lower end
+    at or below the first's upper end, 11.5 us here); one just past it is not tied."""
+    table = verdict_table(_tied(11.5e-6, second_lo))
+    want = "daqp ≈ osqp" if tied else "daqp"
+    assert recommendation(table) == [f"random, 1 kHz: k = 2: {want}"]
+
+
+def test_ties_are_with_the_first_in_rank_order_and_not_chained():
+    """clarabel's interval reaches osqp's but not daqp's: not tied for first; when it reaches
+    daqp's too, the names come in rank order. Unknown intervals tie nothing."""
+    table = verdict_table(_tied(11.5e-6, 11e-6, third_lo=12e-6))
+    assert recommendation(table) == ["random, 1 kHz: k = 2: daqp ≈ osqp"]
+    table = verdict_table(_tied(11.5e-6, 11e-6, third_lo=11e-6))
+    assert recommendation(table) == ["random, 1 kHz: k = 2: daqp ≈ osqp ≈ clarabel"]
+    table = verdict_table(_tied(float("nan"), 11e-6, third_lo=11e-6))
+    assert recommendation(table) == ["random, 1 kHz: k = 2: daqp"]
+    cells = _tied(11.5e-6, 11e-6)
+    cells.loc[1, "p999_lo_s"] = float("nan")
+    assert recommendation(verdict_table(cells)) == ["random, 1 kHz: k = 2: daqp"]
+
+
+def test_the_summary_and_the_markdown_name_the_tie():
+    from bench.analysis.verdict import summary
+
+    table = verdict_table(_tied(11.5e-6, 11e-6))
+    assert summary(table) == ["1 kHz: daqp ≈ osqp for every family and k"]
+    text = verdict_markdown(table)
+    assert "- 1 kHz: daqp ≈ osqp for every family and k" in text
+    assert "≈ joining the solvers whose p99.9 interval overlaps the first's" in text

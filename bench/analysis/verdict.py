@@ -5,8 +5,9 @@ met the per-call budget at the preset's accuracy (`meet_rate`), the latency's me
 p99.9 with the p99.9's interval, and whether the cell delivers the preset's accuracy (the KKT
 residuals of eq. 6 within the tolerance). A solver qualifies for a (family, k, period) when
 it meets the budget in at least `min_rate` of its calls and is accurate; the qualifying
-solvers are ranked by p99.9 (ties by p50, then by name). The recommendation names the first
-solver for each range of k, at each period.
+solvers are ranked by p99.9 (equal p99.9s by p50, then by name). The recommendation names the
+first solver for each range of k, at each period, with the solvers tied with it: those whose
+p99.9 interval overlaps the first's, which the calls measured do not tell apart (`firsts`).
 """
 
 from __future__ import annotations
@@ -115,12 +116,30 @@ def _unmet(table: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(list(table.attrs.get("unmet", [])), columns=_GROUP)
 
 
+#: Joins the names of the solvers tied for first place in a group.
+TIE = " ≈ "
+
+
+def firsts(table: pd.DataFrame) -> pd.DataFrame:
+    """Per group (family, k, period_s) of the verdict table: its first place as one name,
+    `solver`. A solver whose p99.9 interval reaches the first's (its lower end at or below the
+    first's upper end) is tied with it: these calls do not tell their tails apart; the tied
+    names are joined by TIE in rank order ('dualnet ≈ daqp'). Intervals not known: no tie."""
+    first = table[table["rank"] == 1].set_index(_GROUP)["p999_hi_s"].rename("_first_hi")
+    ranked = table.join(first, on=_GROUP)
+    lo = pd.to_numeric(ranked["p999_lo_s"], errors="coerce")
+    tied = ranked[(ranked["rank"] == 1) | (lo <= ranked["_first_hi"])].sort_values("rank")
+    names = tied.groupby(_GROUP, sort=False)["solver"].agg(lambda s: TIE.join(map(str, s)))
+    return names.reset_index()
+
+
 def recommendation(table: pd.DataFrame) -> list[str]:
-    """One line per (family, period): the first-ranked solver per range of k, e.g.
-    'random, 1 kHz: k <= 16: daqp; k >= 32: osqp' ('none' where no solver qualifies)."""
-    firsts = table[table["rank"] == 1][_GROUP + ["solver"]]
+    """One line per (family, period): the first place per range of k (`firsts`: with the
+    solvers tied with it), e.g. 'random, 1 kHz: k <= 16: daqp; k >= 32: osqp ≈ clarabel'
+    ('none' where no solver qualifies)."""
+    firsts_ = firsts(table)
     unmet = _unmet(table).assign(solver="none")
-    every = pd.concat([firsts, unmet], ignore_index=True)
+    every = pd.concat([firsts_, unmet], ignore_index=True)
     lines = []
     every = every.assign(_order=_natural(every["family"]))
     for (_, family, period), g in every.groupby(["_order", "family", "period_s"], sort=True):
@@ -136,10 +155,10 @@ def summary(table: pd.DataFrame) -> list[str]:
     """One line per period: the solver ranked first in most (family, k) cells, then the
     exceptions per family, e.g. '1 kHz: daqp for every family and k, except random m=6:
     k = 16-32: osqp; k = 64: none'."""
-    firsts = pd.concat([table[table["rank"] == 1][_GROUP + ["solver"]],
-                        _unmet(table).assign(solver="none")], ignore_index=True)
+    every = pd.concat([firsts(table), _unmet(table).assign(solver="none")],
+                      ignore_index=True)
     lines = []
-    for period, g in firsts.groupby("period_s", sort=True):
+    for period, g in every.groupby("period_s", sort=True):
         default = g["solver"].value_counts().index[0]
         g = g.assign(_order=_natural(g["family"]))
         parts = []
@@ -172,9 +191,10 @@ def verdict_markdown(table: pd.DataFrame, periods: Sequence[float] | None = None
     with the first `SHOWN` solvers (p99.9 [interval], the meet rate and n) and the count of
     the other qualifying ones."""
     min_rate = table.attrs.get("min_rate", 0.999)
-    lines = ["**Recommendation** (first-ranked solver per range of k; p99.9 latency within "
-             f"the budget in >= {fmt(100 * min_rate, 4)}% of calls at the preset's accuracy)",
-             ""]
+    lines = ["**Recommendation** (first-ranked solver per range of k, ≈ joining the solvers "
+             "whose p99.9 interval overlaps the first's: these calls do not tell them apart; "
+             f"p99.9 latency within the budget in >= {fmt(100 * min_rate, 4)}% of calls at the "
+             "preset's accuracy)", ""]
     safe = table.assign(solver=table["solver"].astype(str).map(cell),
                         family=table["family"].astype(str).map(cell))
     safe.attrs = {**table.attrs, "unmet": [(cell(str(f)), k, p) for f, k, p in
