@@ -1,4 +1,5 @@
-"""Every command the README and docs/ show in a fenced shell block runs.
+"""Every command the README and docs/ show in a fenced shell block runs, and every fenced
+Python block.
 
 The blocks (```sh, ```bash, ```shell, ```console or unlabelled) are read afresh from
 README.md and docs/*.md, so the test follows the README as it changes: each line that starts
@@ -10,7 +11,6 @@ folder where its relative paths land; each `make TARGET` line is checked with `m
 
 from __future__ import annotations
 
-import re
 import shlex
 import shutil
 import subprocess
@@ -21,7 +21,8 @@ import pytest
 from bench.cli import main as cli
 
 ROOT = Path(__file__).resolve().parents[1]
-FENCE = re.compile(r"^```(sh|bash|shell|console)?[ \t]*\n(.*?)^```", re.S | re.M)
+#: The labels of the fenced blocks read as shell (no label: shell too).
+SHELL = ("sh", "bash", "shell", "console", "")
 PROGRAMS = ("dualnet-bench", ".venv/bin/dualnet-bench")
 #: Flags appended per command (where the example does not give the flag itself) so that the
 #: example runs on a tiny grid: (flag, value or None for a switch).
@@ -41,12 +42,29 @@ def documents() -> list[Path]:
     return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 
+def fences(text: str) -> list[tuple[str, str]]:
+    """(label, body) of each fenced block of `text`, fences paired in order of appearance."""
+    out, label, body = [], None, []
+    for line in text.splitlines(keepends=True):
+        if line.startswith("```"):
+            if label is None:
+                label, body = line[3:].strip(), []
+            else:
+                out.append((label, "".join(body)))
+                label = None
+        elif label is not None:
+            body.append(line)
+    return out
+
+
 def commands(text: str) -> list[str]:
     """The command lines of the fenced shell blocks of `text` that start with a program of
     PROGRAMS or `make` (comments dropped, `\\` continuations joined)."""
     out = []
-    for block in FENCE.finditer(text):
-        joined = block.group(2).replace("\\\n", " ")
+    for label, body in fences(text):
+        if label not in SHELL:
+            continue
+        joined = body.replace("\\\n", " ")
         for line in joined.splitlines():
             line = line.strip().removeprefix("$ ").strip()
             words = shlex.split(line, comments=True) if line else []
@@ -62,12 +80,16 @@ def examples() -> list[tuple[str, str]]:
 
 
 def test_the_extraction_finds_what_a_block_shows():
-    """Near miss of the runs below: the parser finds commands and skips prose and comments."""
+    """Near miss of the runs below: the parser finds commands and skips prose, comments and
+    Python blocks."""
     text = ("Text `dualnet-bench run` inline.\n\n```sh\n$ dualnet-bench run --quick  # ok\n"
             "make test\n# dualnet-bench report\npython x.py\n```\n\n```\ndualnet-bench \\\n"
-            "  report results\n```\n\n```python\ndualnet-bench solvers\n```\n")
+            "  report results\n```\n\n```python\ndualnet-bench solvers\n```\nIt's prose "
+            "(a quote: a fence paired wrongly would read it as a command).\n\n```bash\n"
+            "dualnet-bench robots\n```\n")
     assert commands(text) == ["dualnet-bench run --quick", "make test",
-                              "dualnet-bench report results"]
+                              "dualnet-bench report results", "dualnet-bench robots"]
+    assert [label for label, _ in fences(text)] == ["sh", "", "python", "bash"]
 
 
 def test_the_documents_show_commands():
@@ -160,3 +182,29 @@ def test_the_example_runs(where, line, tmp_path, monkeypatch):
     except SystemExit as exc:  # --help, or argparse refusing the example
         code = exc.code
     assert code == 0, f"{where}: `{line}` (run as {shlex.join(args)}) exited {code}"
+
+
+def python_blocks() -> list[tuple[str, int, str]]:
+    """(document, block number, code) of every fenced Python block of the documents."""
+    out = []
+    for path in documents():
+        if path.is_file():
+            blocks = [body for label, body in fences(path.read_text(encoding="utf-8"))
+                      if label == "python"]
+            out += [(path.relative_to(ROOT).as_posix(), i, b) for i, b in enumerate(blocks)]
+    return out
+
+
+def test_the_documents_show_python():
+    assert any(doc == "README.md" for doc, _, _ in python_blocks())
+
+
+@pytest.mark.parametrize("doc, number, code", python_blocks(),
+                         ids=[f"{d}#{i}" for d, i, _ in python_blocks()])
+def test_every_python_block_runs(doc, number, code, tmp_path, monkeypatch, capsys):
+    """Each block runs as a reader would paste it (a fresh namespace, a scratch folder) and
+    prints what it says it prints."""
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, f"{doc}, python block {number}", "exec"), {"__name__": "__main__"})
+    printed = capsys.readouterr().out
+    assert "print(" not in code or printed.strip(), printed

@@ -22,8 +22,9 @@ import pandas as pd
 from bench.analysis import stats
 from bench.analysis.tables import cell, fmt, markdown_rows
 
-__all__ = ["CELL_COLUMNS", "VERDICT_COLUMNS", "grid_cells", "grid_markdown", "grid_verdict",
-           "period_label", "recommendation", "summary", "verdict_markdown", "verdict_table"]
+__all__ = ["CELL_COLUMNS", "TIE", "VERDICT_COLUMNS", "firsts", "grid_cells", "grid_markdown",
+           "grid_verdict", "period_label", "recommendation", "summary", "verdict_markdown",
+           "verdict_table"]
 
 #: The columns of a per-cell summary (the input of `verdict_table`).
 CELL_COLUMNS = ("family", "k", "period_s", "solver", "n", "meet_rate", "p50_s", "p999_s",
