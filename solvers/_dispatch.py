@@ -16,6 +16,11 @@ from numba.core.registry import CPUDispatcher
 _F64 = np.dtype(np.float64)
 #: float64 arrays of any layout, read-only or not, by dimensions.
 READ = {d: types.Array(types.float64, d, "A", readonly=True) for d in (1, 2)}
+#: The most arms whose per-arm tuples `given` compiles a call for: numba compiles one per team
+#: size, in a time that grows with it (measured here for the network's call: k = 128 62 s,
+#: k = 256 233 s; numba refuses tuples of 1000 or more), so larger teams take the caller's
+#: Python copy-in instead.
+MAX_ARMS = 64
 
 
 def compiled(kernel: CPUDispatcher, args: tuple) -> Any:
@@ -44,7 +49,7 @@ def _array_type(value: Any, ndim: int) -> types.Array | None:
 def _caller_type(value: Any, ndim: int, k: int) -> types.Type | None:
     """numba's type for a tuple of k float64 arrays of `ndim` dimensions: their own type
     where they share one, any layout where they differ; None for anything else."""
-    if type(value) is not tuple or len(value) != k:
+    if type(value) is not tuple or len(value) != k or k > MAX_ARMS:
         return None
     kinds = {_array_type(p, ndim) for p in value}
     if None in kinds:

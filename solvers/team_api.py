@@ -21,8 +21,9 @@ workspace B or a peer's `store`, so that its call unboxes two arrays), checks th
 start state, runs the team and returns x (sum m_i,), a view of the object's buffer that the
 next solve overwrites. Per-arm float64 arrays (any layout, in a list or tuple) go straight into
 the compiled call (numba's dispatch on their exact types, compiled once per team size and kind
-of input); stacked arrays and other input (lists of numbers, integer arrays) are converted and
-copied in Python first. A controller may also write into those buffers itself and call
+of input, for teams of at most 64 arms: `solvers._dispatch.MAX_ARMS`); stacked arrays,
+larger teams and other input (lists of numbers, integer arrays) are converted and copied in
+Python first. A controller may also write into those buffers itself and call
 `solve()` with no arguments, or `step()` (the same call, returning the status code with the
 answer left in `x`; from the second call on the compiled call itself, no Python in between):
 `arm_J[i]`, `arm_lower[i]`, `arm_upper[i]` are arm i's unpadded views (write a Jacobian

@@ -214,6 +214,38 @@ def test_every_kind_of_call_after_the_compiled_one_is_the_same_solve(team_class)
         assert mixed.iterations == ref.iterations, s
 
 
+def test_a_team_beyond_the_compiled_sizes_copies_in_python():
+    """Beyond `MAX_ARMS` arms per-arm arrays take the Python copy-in (numba would compile one
+    call per team size, for minutes at k = 128, and refuses k >= 1000): nothing compiled, the
+    bits of data written into the arm views by hand, and every bad part still named."""
+    from solvers import _dispatch
+    from solvers import _team_calls as calls
+
+    k, rng = _dispatch.MAX_ARMS + 1, np.random.default_rng(3)
+    v = np.array([0.05, -0.02, 0.01])
+    for ms in ((4,) * k, tuple(4 + i % 2 for i in range(k))):  # equal arms, and not
+        J = [rng.standard_normal((3, m)) * 0.5 for m in ms]
+        lo, hi = [np.full(m, -1.0) for m in ms], [np.full(m, 1.0) for m in ms]
+        before = len(calls.solve_given.overloads)
+        net, ref = NetworkTeam(ms, tol=1e-9), NetworkTeam(ms, tol=1e-9)
+        x = net.solve(J, v, lo, hi).copy()
+        for i in range(k):
+            ref.arm_J[i][...], ref.arm_lower[i][...], ref.arm_upper[i][...] = J[i], lo[i], hi[i]
+        ref.v[...] = v
+        assert ref.step() == 0 and np.array_equal(ref.x, x) and net.status == "optimal"
+        assert len(calls.solve_given.overloads) == before
+        wrong = list(J)
+        wrong[40] = wrong[40][:, :-1]
+        with pytest.raises(ValueError, match=r"J\[40\] must have shape"):
+            net.solve(wrong, v, lo, hi)
+        with pytest.raises(ValueError, match=r"J\[0\] must have shape"):
+            net.solve([a[:, :-1] for a in J], v, lo, hi)  # every part one column short
+        wrong = [a.copy() for a in J]
+        wrong[50][1, 2] = np.nan
+        with pytest.raises(ValueError, match="J_50 has NaN"):
+            net.solve(wrong, v, lo, hi)
+
+
 class Spy:
     """A daqp.Model's stand-in that records which parts each update hands over."""
 
