@@ -17,9 +17,10 @@ _F64 = np.dtype(np.float64)
 #: float64 arrays of any layout, read-only or not, by dimensions.
 READ = {d: types.Array(types.float64, d, "A", readonly=True) for d in (1, 2)}
 #: The most arms whose per-arm tuples `given` compiles a call for: numba compiles one per team
-#: size, in a time that grows with it (measured here for the network's call: k = 128 62 s,
-#: k = 256 233 s; numba refuses tuples of 1000 or more), so larger teams take the caller's
-#: Python copy-in instead.
+#: size (then caches it), in a time that grows with it (measured here, the network's call on
+#: top of its kernels: k = 16 8 s, 32 12 s, 64 22 s, 128 62 s, 256 233 s; numba refuses tuples
+#: of 1000 or more), so larger teams take the caller's Python copy-in instead (k = 64: that
+#: copy-in ~2x the compiled one's ~40 us).
 MAX_ARMS = 64
 
 
