@@ -109,13 +109,17 @@ def x_ratio(stat: tuple) -> str:
     return f"{stat[0]:.2f} x [{stat[1]:.2f}, {stat[2]:.2f}]"
 
 
-def goal(name: str, stat: tuple, bound: float, at_least: bool, text: str, shown: str) -> None:
+def goal(name: str, stat: tuple, bound: float, at_least: bool, text: str, shown: str,
+         undecidable: str | None = None) -> None:
     """Print (and keep for the summary) a goal's figure with its 95% interval and a verdict:
     met when the whole interval meets the bound, missed when none of it does; `shown` is the
-    bound as the goal states it."""
+    bound as the goal states it; `undecidable`: why this machine cannot judge it (then the
+    verdict)."""
     lo, hi = stat[1], stat[2]
     met, missed = (lo >= bound, hi < bound) if at_least else (hi <= bound, lo > bound)
     word = "met" if met else "missed" if missed else "inconclusive (the interval straddles it)"
+    if undecidable and not met:
+        word = f"not decidable here ({undecidable})"
     line = (f"  GOAL {name}: {text} (goal {'>=' if at_least else '<='} {shown}): {word}; "
             f"load {os.getloadavg()[0]:.2f}")
     GOALS.append(line)
@@ -364,9 +368,11 @@ def big_team(periods: int, tol: float = 1e-6) -> None:
     print(f"  this machine's ceiling for {cores} threads: {cores} x serial kernel / {pair} "
           f"{x_ratio(ceiling)} ({cores} x with an idle core per thread); the parallel kernel "
           f"reaches {stat[0] / ceiling[0]:.2f} of it")
+    below = (f"this machine's ceiling for {cores} threads, {x_ratio(ceiling)}, is below the "
+             f"goal" if ceiling[2] < 1.7 else None)
     goal("k = 1024 parallel / serial", stat, 1.7, True, f"serial / parallel kernel on {cores} "
          f"threads {x_ratio(stat)} (the goal is for an idle second core: this machine's "
-         f"ceiling above)", "1.7 x")
+         f"ceiling above)", "1.7 x", below)
 
 
 def template_k2() -> None:
