@@ -134,13 +134,16 @@ def firsts(table: pd.DataFrame) -> pd.DataFrame:
     return names.reset_index()
 
 
+def _places(table: pd.DataFrame) -> pd.DataFrame:
+    """`firsts`, and 'none' for every group where no solver qualifies."""
+    return pd.concat([firsts(table), _unmet(table).assign(solver="none")], ignore_index=True)
+
+
 def recommendation(table: pd.DataFrame) -> list[str]:
     """One line per (family, period): the first place per range of k (`firsts`: with the
     solvers tied with it), e.g. 'random, 1 kHz: k <= 16: daqp; k >= 32: osqp ≈ clarabel'
     ('none' where no solver qualifies)."""
-    firsts_ = firsts(table)
-    unmet = _unmet(table).assign(solver="none")
-    every = pd.concat([firsts_, unmet], ignore_index=True)
+    every = _places(table)
     lines = []
     every = every.assign(_order=_natural(every["family"]))
     for (_, family, period), g in every.groupby(["_order", "family", "period_s"], sort=True):
@@ -156,10 +159,8 @@ def summary(table: pd.DataFrame) -> list[str]:
     """One line per period: the solver ranked first in most (family, k) cells, then the
     exceptions per family, e.g. '1 kHz: daqp for every family and k, except random m=6:
     k = 16-32: osqp; k = 64: none'."""
-    every = pd.concat([firsts(table), _unmet(table).assign(solver="none")],
-                      ignore_index=True)
     lines = []
-    for period, g in every.groupby("period_s", sort=True):
+    for period, g in _places(table).groupby("period_s", sort=True):
         default = g["solver"].value_counts().index[0]
         g = g.assign(_order=_natural(g["family"]))
         parts = []
