@@ -341,18 +341,35 @@ pytestmark_linux = pytest.mark.skipif(not sys.platform.startswith("linux"),
 
 POOL_SCRIPT = """
 import multiprocessing, os, sys, time
+from pathlib import Path
 from bench.measure.isolate import die_with_parent
 
-def nap(_):
+def nap(started):
+    Path(started, str(os.getpid())).touch()  # inside its task: no longer waiting on the pipe
     time.sleep(120)
 
 if __name__ == "__main__":
     guarded = sys.argv[1] == "guarded"
     pool = multiprocessing.Pool(2, initializer=die_with_parent if guarded else None,
                                 initargs=(os.getpid(),) if guarded else ())
-    pool.map_async(nap, range(2))
+    pool.map_async(nap, [sys.argv[2]] * 2, chunksize=1)
     time.sleep(120)
 """
+
+
+def _wait_for_tasks(proc: subprocess.Popen, started: Path, count: int,
+                    timeout_s: float = 60) -> set[int]:
+    """The pids of `count` pool workers that have begun their task. A worker still waiting
+    for one would end with its parent anyway (the task pipe reaches end of file), so killing
+    the parent before would make the unguarded near miss pass for the wrong reason."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        pids = {int(f.name) for f in started.iterdir()}
+        if len(pids) >= count:
+            return pids
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.1)
+    raise AssertionError(f"fewer than {count} pool workers in their task after {timeout_s} s")
 
 
 @pytestmark_linux
@@ -362,9 +379,12 @@ def test_pool_workers_die_with_their_parent(tmp_path, guarded):
     near miss) they stay, which shows the check can tell."""
     script = tmp_path / "pool.py"
     script.write_text(POOL_SCRIPT)
-    proc = subprocess.Popen([sys.executable, str(script), "guarded" if guarded else "bare"],
+    started = tmp_path / "started"
+    started.mkdir()
+    proc = subprocess.Popen([sys.executable, str(script), "guarded" if guarded else "bare",
+                             str(started)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    kids = _wait_for_children(proc, 2)
+    kids = _wait_for_tasks(proc, started, 2)
     proc.kill()
     proc.wait()
     left = _survivors(kids)
