@@ -140,7 +140,14 @@ def test_workers_and_scheduler_together_are_refused(capsys):
 
 CLUSTER_SCRIPT = """
 import os, re, sys, time
+from pathlib import Path
 import bench.run.executor as ex
+
+
+def hog(started):
+    Path(started, str(os.getpid())).touch()  # then the GIL is held: Dask's watch cannot run
+    return re.match("(x+x+)+y", "x" * 32)
+
 
 if __name__ == "__main__":
     if sys.argv[1] == "bare":  # the near miss: workers without PR_SET_PDEATHSIG
@@ -154,9 +161,10 @@ if __name__ == "__main__":
     cluster = ex.Dask(2)
     pids = cluster.client.run(os.getpid)
     # a backend call that holds the GIL for minutes (Dask's own parent watch cannot run)
-    busy = [cluster.client.submit(re.match, "(x+x+)+y", "x" * 32, pure=False)
-            for _ in pids]
-    time.sleep(1.0)
+    busy = [cluster.client.submit(hog, sys.argv[2], pure=False) for _ in pids]
+    while len(os.listdir(sys.argv[2])) < len(pids):  # both inside the call, not queued
+        time.sleep(0.05)
+    time.sleep(0.2)
     print(" ".join(str(p) for p in pids.values()), flush=True)
     time.sleep(120)
 """
@@ -180,7 +188,10 @@ def test_no_worker_outlives_a_sigkilled_run(tmp_path, guarded):
     (the near miss) they outlive it, which shows the check can tell."""
     script = tmp_path / "cluster.py"
     script.write_text(CLUSTER_SCRIPT)
-    proc = subprocess.Popen([sys.executable, str(script), "guarded" if guarded else "bare"],
+    started = tmp_path / "started"
+    started.mkdir()
+    proc = subprocess.Popen([sys.executable, str(script), "guarded" if guarded else "bare",
+                             str(started)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                             text=True)
     pids = [int(p) for p in proc.stdout.readline().split()]
