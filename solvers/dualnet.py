@@ -95,8 +95,8 @@ from solvers.problem import CoopQP, g
 from solvers.team_api import COLD_STARTS, NetworkTeam, compiled
 
 __all__ = ["DualNet", "DualNetParallel", "DualNetRK4", "ModuleRun", "default_step",
-           "euler_numpy", "extrapolate_numpy", "g", "least_norm_numpy", "module_field",
-           "solve_arrays"]
+           "euler_numpy", "extrapolate_numpy", "g", "least_norm_numpy", "module_extras",
+           "module_field", "solve_arrays"]
 
 #: Status of each kernel code, and of the team's code.
 STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
@@ -216,7 +216,6 @@ class DualNet(Solver):
         # The last Result of `solve`'s short path and its team, while the team's workspace
         # still holds that Result's start for the next period (see `solve`).
         self._resume: tuple[Result, NetworkTeam] | None = None
-        self._extras_of = self._block_extras  # bound once: the short path's extras maker
 
     def _time_limit_changed(self) -> None:
         for net in getattr(self, "_teams", {}).values():
@@ -273,7 +272,7 @@ class DualNet(Solver):
     def _parts(self, net: NetworkTeam, out: np.ndarray, head: list[float]) -> tuple:
         """(x, y, z_box, iterations, solve_time, extras) of an answer block `out`."""
         y, x, z, its = net.at[:4]
-        extras = LazyExtras(self._block_extras, out, net.at, net.k)
+        extras = LazyExtras(_block_extras, out, net.at, net.k, self.eps)
         return (out[x:z], out[y:x], out[z:its], int(head[team.ITERATIONS]),
                 head[team.SOLVE_TIME], extras)
 
@@ -318,7 +317,7 @@ class DualNet(Solver):
         y, x, z, its = at[:4]  # as `_parts` reads them
         res = Result(out[x:z], True, "optimal", out[y:x], out[z:its],
                      int(out.item(team.ITERATIONS)), t2 - t1, out.item(team.SOLVE_TIME), t1 - t0,
-                     LazyExtras(self._extras_of, out, at, net.k),
+                     LazyExtras(_block_extras, out, at, net.k, self.eps),
                      None if warm is None else (warm.x, warm.y, warm.z_box))
         # The workspace already holds the start the next period would write from this answer
         # (resumable): lambda_k, the state the kernel left, and, to extrapolate, lambda_{k-1},
@@ -340,26 +339,29 @@ class DualNet(Solver):
                                   "bounds (Farkas certificate)")
         return res
 
-    def _block_extras(self, out: np.ndarray, at: tuple, k: int) -> dict[str, Any]:
-        """The modules' extras read from an answer block `out` (offsets `at`): made on first
-        use (`LazyExtras`), views of `out`, the answer's own copy."""
-        head = out[:team.HEAD].tolist()
-        its, codes, times, teps = at[3:7]
-        done = int(head[team.STATUS]) == kernels.OPTIMAL  # every module converged
-        return self._module_extras(out[its:its + k].astype(np.int64), None if done else
-                                   out[codes:codes + k].astype(np.int64),
-                                   out[times:times + k], out[teps:teps + k],
-                                   head[team.TIME_EPS], head[team.LATENCY])
 
-    def _module_extras(self, its: np.ndarray, codes: np.ndarray | None, times: np.ndarray,
-                       teps: np.ndarray, time_eps: float, latency: float) -> dict[str, Any]:
-        """The modules' extras (as `convert` makes them) from their parts; codes None: every
-        module converged."""
-        status = ["optimal"] * its.size if codes is None else \
-            [STATUS_NAMES[c] for c in codes.tolist()]
-        return {"time_eps": time_eps, "time_s": time_eps * self.eps, "module_times": times,
-                "latency": latency, "module_iterations": its, "module_time_eps": teps,
-                "module_status": status}
+def _block_extras(out: np.ndarray, at: tuple, k: int, eps: float) -> dict[str, Any]:
+    """The modules' extras read from an answer block `out` (offsets `at`, step `eps`): made on
+    first use (`LazyExtras`), views of `out`, the answer's own copy. A function, not a method:
+    a Result's extras then hold no solver (which holds its last Result: a cycle)."""
+    head = out[:team.HEAD].tolist()
+    its, codes, times, teps = at[3:7]
+    done = int(head[team.STATUS]) == kernels.OPTIMAL  # every module converged
+    return module_extras(out[its:its + k].astype(np.int64), None if done else
+                         out[codes:codes + k].astype(np.int64), out[times:times + k],
+                         out[teps:teps + k], head[team.TIME_EPS], head[team.LATENCY], eps)
+
+
+def module_extras(its: np.ndarray, codes: np.ndarray | None, times: np.ndarray,
+                  teps: np.ndarray, time_eps: float, latency: float,
+                  eps: float) -> dict[str, Any]:
+    """The modules' extras (as `DualNet.convert` makes them) from their parts; codes None:
+    every module converged."""
+    status = ["optimal"] * its.size if codes is None else \
+        [STATUS_NAMES[c] for c in codes.tolist()]
+    return {"time_eps": time_eps, "time_s": time_eps * eps, "module_times": times,
+            "latency": latency, "module_iterations": its, "module_time_eps": teps,
+            "module_status": status}
 
 
 class DualNetParallel(DualNet):

@@ -26,7 +26,7 @@ from solvers._dualnet_numpy import (
     module_field,
 )
 from solvers.base import Outcome, Solver, Tolerance, WarmStart
-from solvers.dualnet import STATUS_NAMES, DualNet, ModuleRun, _positive, factory
+from solvers.dualnet import STATUS_NAMES, DualNet, ModuleRun, _positive, factory, module_extras
 from solvers.problem import CoopQP
 
 
@@ -86,8 +86,8 @@ class DualNetNumpy(DualNet):
     def _outcome(self, qp: CoopQP, runs: list[ModuleRun], times: np.ndarray) -> Outcome:
         codes = np.array([STATUS_NAMES.index(r.status) for r in runs])
         teps = np.array([r.time_eps for r in runs])
-        extras = self._module_extras(np.array([r.iterations for r in runs]), codes, times,
-                                     teps, float(np.max(teps)), float(np.max(times)))
+        extras = module_extras(np.array([r.iterations for r in runs]), codes, times, teps,
+                               float(np.max(teps)), float(np.max(times)), self.eps)
         statuses = set(extras["module_status"])
         status = next(s for s in ("infeasible", "time_limit", "max_iter", "optimal")
                       if s in statuses)

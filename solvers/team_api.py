@@ -43,6 +43,7 @@ cold too.
 from __future__ import annotations
 
 import functools
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -160,13 +161,14 @@ class NetworkTeam(TeamBuffers):
                types.int64, types.int64)  # any layout of y, y_prev
         if sig not in calls.write_start.overloads:
             calls.write_start.compile(sig)
-        self._start = calls.write_start.overloads[sig].entry_point  # once: then the entry
-        self._slots = (self.at[0], self.at[8], self.k * self.n)
-        self.start_from = self._start_from
-        self._start_from(y, y_prev, predict)
+        start = calls.write_start.overloads[sig].entry_point  # once: then the entry
+        B, slots = self.B, (self.at[0], self.at[8], self.k * self.n)
 
-    def _start_from(self, y: Any, y_prev: Any, predict: bool) -> None:
-        self._start(self.B, _vector(y), _vector(y_prev), predict, *self._slots)
+        def start_from(y: Any, y_prev: Any, predict: bool) -> None:  # holds no team: no cycle
+            start(B, _vector(y), _vector(y_prev), predict, *slots)
+
+        self.start_from = start_from
+        start_from(y, y_prev, predict)
 
     def solve(self, J: Any = None, v: Any = None, lower: Any = None,
               upper: Any = None) -> np.ndarray:
@@ -184,7 +186,7 @@ class NetworkTeam(TeamBuffers):
     def _quick_solve(self) -> Any:
         """A serial team's `solve` once its call on a caller's arrays is compiled: `load`'s
         closure (`TeamBuffers._quick`) and `step`, returning x, with no method call between."""
-        load, x, net = self.load, self._x, self
+        load, x, net = self.load, self._x, weakref.proxy(self)  # no cycle: see `_quick`
 
         def solve(J: Any = None, v: Any = None, lower: Any = None,
                   upper: Any = None) -> np.ndarray:
@@ -210,14 +212,10 @@ class NetworkTeam(TeamBuffers):
             step.keeps = self.B  # the memory at that address (B's and W's)
         else:
             args = (self.B, self.W)
-            step = functools.partial(self._threaded, compiled(calls.step_own_parallel, args),
-                                     args)
-        self.step = step  # once: then the compiled call
+            step = functools.partial(_threaded, self.threads,
+                                     compiled(calls.step_own_parallel, args), args)
+        self.step = step  # once: then the compiled call (holding no team: no cycle)
         return step()
-
-    def _threaded(self, call: Any, args: tuple) -> int:
-        numba.set_num_threads(self.threads)
-        return call(*args)
 
     @property
     def x(self) -> np.ndarray:
@@ -246,6 +244,11 @@ class NetworkTeam(TeamBuffers):
     def result(self) -> TeamResult:
         """This period's answer, kept (one copy of the answer block; the rest on access)."""
         return TeamResult(self.answer.copy(), self.at, self.k)
+
+
+def _threaded(threads: int, call: Any, args: tuple) -> int:
+    numba.set_num_threads(threads)
+    return call(*args)
 
 
 def _copied_team(cls: type[NetworkTeam], ms: tuple[int, ...], n: int, threads: int | None,

@@ -7,6 +7,7 @@ and the short path of the compiled call on a caller's arrays once it is compiled
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -181,8 +182,11 @@ class TeamBuffers:
         `load` for the rest (no arrays, or arrays of a kind not compiled). A closure: with
         `NetworkTeam._quick_solve`, the method calls and attribute reads it saves were ~0.4 us
         of the 5.1 team's whole call (3.6 us, warm caches)."""
-        call, rest, fault = self.given_call, self._rest, self.fault
-        general = type(self).load.__get__(self)
+        # The team through a weak proxy: the closure is its attribute, and a strong reference
+        # back would make a cycle, which a loop run with the collector off never frees.
+        me = weakref.proxy(self)
+        call, rest = self.given_call, self._rest
+        general, fault = type(self).load.__get__(me), type(self).fault.__get__(me)
 
         def load(J: Any, v: Any, lower: Any, upper: Any) -> int:
             if J is None:

@@ -433,3 +433,52 @@ def test_the_step_call_keeps_the_memory_it_works_on():
     assert not np.array_equal(other.x, x)  # the second period's answer, in the kept memory
     y, x_at = other.at[:2]
     np.testing.assert_array_equal(B()[y:x_at], other.lam)
+
+
+TEAMS = {"network": NetworkTeam, "network threaded": lambda ms: NetworkTeam(ms, threads=1),
+         "daqp": DaqpTeam}
+
+
+@pytest.mark.parametrize("make", TEAMS.values(), ids=TEAMS.keys())
+def test_a_dropped_team_is_freed_with_the_collector_off(make):
+    """A team on its short paths (`load`'s and `solve`'s closures, the compiled `step` and
+    start writer) holds no reference back to itself: dropped in a loop that runs with the
+    garbage collector off, as real-time loops often do, it is freed at once."""
+    qps = path(3)
+    team = make(qps[0].ms)
+    for qp in qps:
+        team.solve(*data(qp))
+    team.solve()
+    assert team.quick  # `load` is the closure
+    if isinstance(team, NetworkTeam):
+        team.step()
+        team.start_from(None, None, True)
+    gone = weakref.ref(team)
+    gc.collect()
+    gc.disable()
+    try:
+        del team
+        assert gone() is None
+    finally:
+        gc.enable()
+
+
+def test_a_dropped_solver_of_the_network_is_freed_with_the_collector_off():
+    """The registered network keeps its last Result for the next period's start; that
+    Result's lazy extras hold no solver, so no cycle keeps a dropped solver (and its teams'
+    workspaces) alive while the collector is off. The extras still fill after the solver is
+    gone."""
+    qps = path(3)
+    for name in ("dualnet", "dualnet-parallel", "dualnet-numpy"):
+        solver, res = solvers.make(name, "mid"), None
+        for qp in qps:
+            res = solver.solve(qp, res)
+        gone = weakref.ref(solver)
+        gc.collect()
+        gc.disable()
+        try:
+            del solver
+            assert gone() is None, name
+        finally:
+            gc.enable()
+        assert res.extras["module_status"] == ["optimal"] * 3 and res.extras["time_s"] > 0
