@@ -76,6 +76,8 @@ if "NUMBA_THREADING_LAYER" not in os.environ and \
 
 
 TIME_LIMIT = 3
+#: Our status word of each code (OPTIMAL, INFEASIBLE, MAX_ITER, TIME_LIMIT).
+STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
 #: Chunks of the parallel team kernel: one per thread numba may start (a compile-time constant,
 #: so the kernel can be cached; with fewer threads set, a thread runs several chunks in turn).
 CHUNKS = numba.config.NUMBA_NUM_THREADS

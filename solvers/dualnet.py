@@ -81,6 +81,7 @@ from solvers._dualnet_numpy import (
     least_norm_numpy,
     module_field,
 )
+from solvers._team_kernels import STATUS_NAMES
 from solvers.base import (
     Outcome,
     Result,
@@ -90,16 +91,15 @@ from solvers.base import (
     check_choice,
     check_options,
 )
-from solvers.extras import LazyExtras
+from solvers.extras import LazyExtras, network_extras
 from solvers.problem import CoopQP, g
 from solvers.team_api import COLD_STARTS, NetworkTeam, compiled
 
 __all__ = ["DualNet", "DualNetParallel", "DualNetRK4", "ModuleRun", "default_step",
-           "euler_numpy", "extrapolate_numpy", "g", "least_norm_numpy", "module_extras",
-           "module_field", "solve_arrays"]
+           "euler_numpy", "extrapolate_numpy", "g", "least_norm_numpy", "module_field",
+           "solve_arrays"]
 
 #: Status of each kernel code, and of the team's code.
-STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
 DEFAULT_MAX_ITER = 200_000
 
 @dataclass
@@ -272,7 +272,7 @@ class DualNet(Solver):
     def _parts(self, net: NetworkTeam, out: np.ndarray, head: list[float]) -> tuple:
         """(x, y, z_box, iterations, solve_time, extras) of an answer block `out`."""
         y, x, z, its = net.at[:4]
-        extras = LazyExtras(_block_extras, out, net.at, net.k, self.eps)
+        extras = LazyExtras(network_extras, out, net.at, net.k, self.eps)
         return (out[x:z], out[y:x], out[z:its], int(head[team.ITERATIONS]),
                 head[team.SOLVE_TIME], extras)
 
@@ -317,7 +317,7 @@ class DualNet(Solver):
         y, x, z, its = at[:4]  # as `_parts` reads them
         res = Result(out[x:z], True, "optimal", out[y:x], out[z:its],
                      int(out.item(team.ITERATIONS)), t2 - t1, out.item(team.SOLVE_TIME), t1 - t0,
-                     LazyExtras(_block_extras, out, at, net.k, self.eps),
+                     LazyExtras(network_extras, out, at, net.k, self.eps),
                      None if warm is None else (warm.x, warm.y, warm.z_box))
         # The workspace already holds the start the next period would write from this answer
         # (resumable): lambda_k, the state the kernel left, and, to extrapolate, lambda_{k-1},
@@ -338,30 +338,6 @@ class DualNet(Solver):
             res.extras.setdefault("reason", f"v_d is out of reach of arm(s) {bad} within their "
                                   "bounds (Farkas certificate)")
         return res
-
-
-def _block_extras(out: np.ndarray, at: tuple, k: int, eps: float) -> dict[str, Any]:
-    """The modules' extras read from an answer block `out` (offsets `at`, step `eps`): made on
-    first use (`LazyExtras`), views of `out`, the answer's own copy. A function, not a method:
-    a Result's extras then hold no solver (which holds its last Result: a cycle)."""
-    head = out[:team.HEAD].tolist()
-    its, codes, times, teps = at[3:7]
-    done = int(head[team.STATUS]) == kernels.OPTIMAL  # every module converged
-    return module_extras(out[its:its + k].astype(np.int64), None if done else
-                         out[codes:codes + k].astype(np.int64), out[times:times + k],
-                         out[teps:teps + k], head[team.TIME_EPS], head[team.LATENCY], eps)
-
-
-def module_extras(its: np.ndarray, codes: np.ndarray | None, times: np.ndarray,
-                  teps: np.ndarray, time_eps: float, latency: float,
-                  eps: float) -> dict[str, Any]:
-    """The modules' extras (as `DualNet.convert` makes them) from their parts; codes None:
-    every module converged."""
-    status = ["optimal"] * its.size if codes is None else \
-        [STATUS_NAMES[c] for c in codes.tolist()]
-    return {"time_eps": time_eps, "time_s": time_eps * eps, "module_times": times,
-            "latency": latency, "module_iterations": its, "module_time_eps": teps,
-            "module_status": status}
 
 
 class DualNetParallel(DualNet):

@@ -26,7 +26,8 @@ from solvers._dualnet_numpy import (
     module_field,
 )
 from solvers.base import Outcome, Solver, Tolerance, WarmStart
-from solvers.dualnet import STATUS_NAMES, DualNet, ModuleRun, _positive, factory, module_extras
+from solvers.dualnet import STATUS_NAMES, DualNet, ModuleRun, _positive, factory
+from solvers.extras import module_extras
 from solvers.problem import CoopQP
 
 

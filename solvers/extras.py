@@ -6,12 +6,21 @@ k <= 2, and a control loop that reads only x and the status never needs it.
 and `dict(extras)` work): every reading or writing method first fills it from its maker, once;
 pickled or copied, it is the plain dict of its entries. (json's C encoder reads a dict's
 storage directly: dump `dict(extras)`.)
+`network_extras` is the network's maker (from its answer block), `module_extras` the entries'
+one layout, shared with the numpy reference.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from typing import Any
+
+import numpy as np
+
+from solvers import _dualnet_kernels as kernels
+from solvers import _team_kernels as team
+
+__all__ = ["LazyExtras", "module_extras", "network_extras"]
 
 
 class LazyExtras(dict):
@@ -65,3 +74,28 @@ for _name in ("__getitem__", "__setitem__", "__delitem__", "__contains__", "__it
               "__ior__", "get", "keys", "values", "items", "setdefault", "pop", "popitem",
               "update", "copy", "clear"):
     setattr(LazyExtras, _name, _filling(_name))
+
+
+def network_extras(out: np.ndarray, at: tuple, k: int, eps: float) -> dict[str, Any]:
+    """The network's per-module extras read from its answer block `out` (offsets `at`, k
+    modules, step `eps`): views of `out`, the answer's own copy. The maker of its
+    `LazyExtras`, a function rather than a solver's method: a Result's extras then hold no
+    solver (which holds its last Result: a cycle the collector alone would free)."""
+    head = out[:team.HEAD].tolist()
+    its, codes, times, teps = at[3:7]
+    done = int(head[team.STATUS]) == kernels.OPTIMAL  # every module converged
+    return module_extras(out[its:its + k].astype(np.int64), None if done else
+                         out[codes:codes + k].astype(np.int64), out[times:times + k],
+                         out[teps:teps + k], head[team.TIME_EPS], head[team.LATENCY], eps)
+
+
+def module_extras(its: np.ndarray, codes: np.ndarray | None, times: np.ndarray,
+                  teps: np.ndarray, time_eps: float, latency: float,
+                  eps: float) -> dict[str, Any]:
+    """The modules' extras (as `solvers.dualnet.DualNet.convert` makes them) from their
+    parts; codes None: every module converged."""
+    status = ["optimal"] * its.size if codes is None else \
+        [team.STATUS_NAMES[c] for c in codes.tolist()]
+    return {"time_eps": time_eps, "time_s": time_eps * eps, "module_times": times,
+            "latency": latency, "module_iterations": its, "module_time_eps": teps,
+            "module_status": status}

@@ -55,11 +55,11 @@ from solvers import _team_calls as calls
 from solvers import _team_kernels as team
 from solvers._dispatch import READ, compiled
 from solvers._options import check_choice
+from solvers._team_kernels import STATUS_NAMES
 from solvers.team_buffers import TeamBuffers
 
 __all__ = ["COLD_STARTS", "NetworkTeam", "STATUS_NAMES", "TeamResult", "compiled"]
 
-STATUS_NAMES = ("optimal", "infeasible", "max_iter", "time_limit")
 #: How a cold solve starts: lambda = 0 (the paper's network from rest), or the least-norm dual.
 COLD_STARTS = ("zero", "least-norm")
 

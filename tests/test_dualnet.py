@@ -709,3 +709,14 @@ def test_least_norm_is_only_the_cold_start():
 def test_bad_cold_start_is_a_clear_error():
     with pytest.raises(ValueError, match="cold_start must be one of 'zero', 'least-norm'"):
         DualNet("mid", cold_start="pinv")
+
+
+def test_status_words_are_the_kernels_codes():
+    """One table of status words for the kernels' codes, shared by the solvers and the thin
+    API."""
+    from solvers import team_api
+
+    assert STATUS_NAMES is team_api.STATUS_NAMES is team_kernels.STATUS_NAMES
+    codes = (kernels.OPTIMAL, kernels.INFEASIBLE, kernels.MAX_ITER, team_kernels.TIME_LIMIT)
+    assert [STATUS_NAMES[c] for c in codes] == ["optimal", "infeasible", "max_iter",
+                                                "time_limit"]
