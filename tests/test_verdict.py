@@ -207,3 +207,73 @@ def test_the_summary_and_the_markdown_name_the_tie():
     text = verdict_markdown(table)
     assert "- 1 kHz: daqp ≈ osqp for every family and k" in text
     assert "≈ joining the solvers whose p99.9 interval overlaps the first's" in text
+
+
+# --- the grid's paired tie rule -----------------------------------------------------------------
+def _pair_rows(slower) -> pd.DataFrame:
+    """Grid rows of two solvers on the same 40 problems (8 sets of 5): 'fast' takes each
+    problem's own time t (spread over a decade: the hard problems are hard for both), 'slow'
+    `slower(t, hardest)`, with `hardest` True on fast's slowest problem."""
+    rng = np.random.default_rng(4)
+    times = 10e-6 * 10 ** rng.uniform(0, 1, 40)
+    rows = []
+    for j, t in enumerate(times):
+        base = {"scenario": "transport", "k": 2, "m": 6, "success": True, "runtime": t,
+                "problem": f"transport-k2-s{j // 5}-{j % 5:04d}"}
+        rows.append({**base, "solver": "fast", "call_time": t})
+        rows.append({**base, "solver": "slow", "call_time": slower(t, t == times.max())})
+    return pd.DataFrame(rows)
+
+
+def test_the_grid_pairs_the_solvers_on_their_problems():
+    """'slow' takes 2% longer than 'fast' on every problem: their p99.9 intervals (over the
+    same resampled sets, each alone) overlap, but the paired interval of the difference lies
+    above 0, so fast is first alone; dropping the paired column (the near miss: the overlap
+    rule) ties them."""
+    from bench.analysis.verdict import PAIRED, grid_verdict
+
+    table = grid_verdict(_pair_rows(lambda t, hardest: 1.02 * t))
+    at_1khz = table[table["period_s"] == 1e-3]
+    fast, slow = at_1khz.iloc[0], at_1khz.iloc[1]
+    assert (fast["solver"], slow["solver"]) == ("fast", "slow")
+    assert slow["p999_lo_s"] <= fast["p999_hi_s"]  # side by side, the intervals overlap
+    assert np.isnan(fast[PAIRED]) and slow[PAIRED] > 0
+    assert recommendation(table)[0] == "transport, 1 kHz: k = 2: fast"
+    assert "paired 95% interval of the difference" in verdict_markdown(table)
+    unpaired = table.drop(columns=PAIRED)
+    unpaired.attrs = table.attrs
+    assert recommendation(unpaired)[0] == "transport, 1 kHz: k = 2: fast ≈ slow"
+
+
+def test_a_solver_as_fast_on_the_hardest_problem_is_tied():
+    """The near miss: 'slow' is 2% slower everywhere but on the problem that makes fast's
+    p99.9 (the maximum of 40), where it is as fast: the resamples that hold that problem give
+    a difference of exactly 0, so the paired interval reaches 0 and they are tied."""
+    from bench.analysis.verdict import PAIRED, grid_verdict
+
+    table = grid_verdict(_pair_rows(lambda t, hardest: t if hardest else 1.02 * t))
+    assert table[PAIRED].min() == 0.0
+    assert recommendation(table)[0] == "transport, 1 kHz: k = 2: fast ≈ slow"
+
+
+def test_an_unknown_paired_end_falls_back_to_the_overlap():
+    """A NaN in the paired column (no common problem) leaves the tie to the intervals'
+    overlap, as in the real-time cells."""
+    from bench.analysis.verdict import PAIRED
+
+    table = verdict_table(_tied(11.5e-6, 11e-6))
+    table[PAIRED] = [np.nan, np.nan, 1e-6]
+    assert recommendation(table) == ["random, 1 kHz: k = 2: daqp ≈ osqp"]
+    table[PAIRED] = [np.nan, 1e-6, np.nan]  # known and above 0: not tied despite the overlap
+    assert recommendation(table) == ["random, 1 kHz: k = 2: daqp"]
+
+
+def test_a_problem_twice_cannot_be_paired():
+    from bench.analysis.stats import difference_interval
+
+    a = pd.Series([1.0, 2.0], index=["s-0001", "s-0001"])
+    with pytest.raises(ValueError, match="once per solver"):
+        difference_interval(a, a.iloc[:1], "quantile", 0.999)
+    point, lo, hi = difference_interval(a.iloc[:1], pd.Series([1.0], index=["t-0001"]),
+                                        "quantile", 0.999)
+    assert np.isnan([point, lo, hi]).all()

@@ -28,8 +28,8 @@ from scipy import sparse
 from scipy import stats as scipy_stats
 
 __all__ = ["BATCH", "BLOCK", "Design", "MIN_CLUSTERS", "Sample", "cluster_interval", "design",
-           "distribution", "interval", "rank_claims", "resample_counts", "trajectory",
-           "weighted"]
+           "difference_interval", "distribution", "interval", "rank_claims", "resample_counts",
+           "trajectory", "weighted"]
 
 #: Fewest sets a group needs for the bootstrap to resample sets (else blocks within sets).
 MIN_CLUSTERS = 4
@@ -282,6 +282,33 @@ def cluster_interval(values: pd.Series, problems: pd.Series, kind: str, q: float
     point = float(weighted(s, np.ones(d.n_units), kind, q, shift))
     dist = distribution(lambda c: weighted(s, c, kind, q, shift)[None], d.n_units)
     lo, hi = interval(dist)
+    return point, float(lo[0]), float(hi[0])
+
+
+def difference_interval(a: pd.Series, b: pd.Series, kind: str, q: float = 0.5
+                        ) -> tuple[float, float, float]:
+    """(point, lo, hi) of stat(b) - stat(a) for two solvers' values indexed by problem, over
+    the problems both have, sets resampled whole and together (one draw for both: a paired
+    interval, narrower than two intervals side by side wherever the two solvers find the same
+    problems hard); NaNs without a common problem.
+
+    Raises:
+        ValueError: a problem appears twice in `a` or `b`.
+    """
+    if not (a.index.is_unique and b.index.is_unique):
+        raise ValueError("each problem must appear once per solver to pair two solvers.")
+    common = a.index.intersection(b.index)
+    if common.empty:
+        return np.nan, np.nan, np.nan
+    problems = pd.Series(common, index=common)
+    d = design(problems)
+    first, second = (Sample.of(x.loc[common], problems, d) for x in (a, b))
+
+    def diff(c: np.ndarray) -> np.ndarray:
+        return (weighted(second, c, kind, q) - weighted(first, c, kind, q))[None]
+
+    point = float(np.asarray(diff(np.ones(d.n_units))).ravel()[0])
+    lo, hi = interval(distribution(diff, d.n_units))
     return point, float(lo[0]), float(hi[0])
 
 
