@@ -277,3 +277,14 @@ def test_a_problem_twice_cannot_be_paired():
     point, lo, hi = difference_interval(a.iloc[:1], pd.Series([1.0], index=["t-0001"]),
                                         "quantile", 0.999)
     assert np.isnan([point, lo, hi]).all()
+
+
+def test_a_repeated_problem_leaves_the_tie_to_the_overlap():
+    """A problem twice in one solver's rows cannot be paired: the report is still written, the
+    tie judged by the intervals' overlap (which ties the 2% slower solver, as above)."""
+    from bench.analysis.verdict import PAIRED, grid_verdict
+
+    df = _pair_rows(lambda t, hardest: 1.02 * t)
+    table = grid_verdict(pd.concat([df, df.iloc[[1]]], ignore_index=True))  # slow's row
+    assert table[PAIRED].isna().all()  # and fast, with fewer rows, is marked a subset
+    assert recommendation(table)[0] == "transport, 1 kHz: k = 2: fast† ≈ slow"

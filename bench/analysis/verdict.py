@@ -309,7 +309,8 @@ def grid_verdict(df: pd.DataFrame, periods: Sequence[float] = CONTROL_PERIODS_S,
 def paired_with_first(table: pd.DataFrame, df: pd.DataFrame) -> np.ndarray:
     """Per row of a grid verdict table: the lower end of the paired interval of its p99.9 of
     call time minus its group's first's (`stats.difference_interval`, over the problems both
-    ran), NaN for the first itself."""
+    ran); NaN for the first itself, and where a problem appears twice for either (no pairs:
+    the intervals' overlap decides)."""
     frame = df.assign(family=verdict_family(df), call=_call_time(df))
     calls = {key: g.set_index("problem")["call"]
              for key, g in frame.groupby(["family", "k", "solver"], sort=False)}
@@ -321,8 +322,10 @@ def paired_with_first(table: pd.DataFrame, df: pd.DataFrame) -> np.ndarray:
         pair = (row.family, row.k, _unmarked(first[row.family, row.k, row.period_s]),
                 _unmarked(row.solver))
         if pair not in done:  # the periods share their calls
-            done[pair] = stats.difference_interval(
-                calls[pair[:3]], calls[(*pair[:2], pair[3])], "quantile", 0.999)[1]
+            a, b = calls[pair[:3]], calls[(*pair[:2], pair[3])]
+            pairs = a.index.is_unique and b.index.is_unique  # else the overlap decides
+            done[pair] = stats.difference_interval(a, b, "quantile", 0.999)[1] if pairs \
+                else np.nan
         out[i] = done[pair]
     return out
 
