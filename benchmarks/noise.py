@@ -12,13 +12,16 @@ gives it. Two runs agree on a cell when their intervals overlap (`--rule overlap
 default), or, stricter, when each run's median lies inside the other run's interval (`--rule
 inside`); both shares are printed. The paired view says how far one problem's median moves
 between the runs: the median over the cell's problems of |log2(runtime_2 / runtime_1)|, and
-the worst cell.
+the worst cell. The tails, as the grid's verdict judges them: how often the same solver's two
+runs are told apart by the p99.9 of the whole call over the cell's problems, with the two
+runs' intervals side by side (the verdict's tie rule) and with the runs paired problem by
+problem (`bench.analysis.stats.difference_interval`).
 
     .venv/bin/python benchmarks/noise.py [--k 2,16] [--solvers a,b] [--presets mid] [--sequential]
 
 Prints the share of agreeing cells and every cell that disagrees; exit status 1 below
 --need (default 0.9). The default subset: transport and random teams k = 2 and 16 at m = 6,
-20 problems per cell, every installed solver but the slow ones (bench.run.config.SLOW_SUBSETS),
+20 problems per cell, every installed solver but the slow ones (bench.run.config.slow_subsets),
 preset mid, cold and warm.
 """
 
@@ -37,6 +40,7 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
+from bench.analysis import stats, verdict
 from bench.measure import metrics
 from bench.measure.timing import InProcess
 from bench.run import config as plan
@@ -51,7 +55,7 @@ BOOTSTRAP_SEED = 0
 
 def config(args: argparse.Namespace) -> plan.GridConfig:
     names = args.solvers or [n for n in plan.GridConfig().solver_names()
-                             if n not in plan.SLOW_SUBSETS]
+                             if n not in plan.slow_subsets()]
     return plan.GridConfig(scenarios=tuple(args.scenarios), ks=tuple(args.k), ms=(6,),
                            solvers=tuple(names), presets=tuple(args.presets),
                            count=args.count)
@@ -107,6 +111,45 @@ def compare(first: pd.DataFrame, second: pd.DataFrame) -> pd.DataFrame:
     return both.merge(moved.reset_index(), on=CELL)
 
 
+def tail_separations(first: pd.DataFrame, second: pd.DataFrame) -> pd.DataFrame:
+    """Per cell: the paired 95% interval of p99.9(call time, run 2) - p99.9(run 1) over the
+    problems (`stats.difference_interval`) relative to run 1's p99.9, whether it leaves 0 out
+    (`separated`), and whether the two runs' own p99.9 intervals are apart (`apart`, the grid
+    verdict's rule): each the same solver told apart from itself."""
+    rows = []
+    for run in (first, second):
+        run["call"] = verdict.call_time(run)
+    two = {r: {key: g.set_index("problem")["call"]
+               for key, g in run.astype({"m": str}).groupby(CELL, dropna=False)}
+           for r, run in enumerate((first, second))}
+    for key, a in two[0].items():
+        if key not in two[1]:
+            continue
+        b = two[1][key]
+        point, lo, hi = stats.difference_interval(a, b, "quantile", 0.999)
+        base = float(np.quantile(a.to_numpy(dtype=float), 0.999))
+        (_, lo_a, hi_a), (_, lo_b, hi_b) = (
+            stats.cluster_interval(x, x.index.to_series(), "quantile", q=0.999) for x in (a, b))
+        rows.append((*key, point / base, lo / base, hi / base, lo > 0 or hi < 0,
+                     lo_a > hi_b or lo_b > hi_a))
+    return pd.DataFrame(rows, columns=[*CELL, "diff", "diff_lo", "diff_hi", "separated",
+                                       "apart"])
+
+
+def report_tails(tails: pd.DataFrame) -> None:
+    share = float(tails.separated.mean())
+    size = tails["diff"].abs()
+    print(f"p99.9 of the whole call, the two runs paired problem by problem: the same "
+          f"solver told apart from itself in {int(tails.separated.sum())}/{len(tails)} cells "
+          f"({share:.1%}; a 95% interval leaves out a true 0 in about 5%); |difference| / "
+          f"p99.9: median "
+          f"{size.median():.3f}, 90th percentile {size.quantile(0.9):.3f}, worst "
+          f"{size.max():.3f} in {_label(tails.loc[size.idxmax()])}")
+    print(f"p99.9 of the whole call, the two runs' intervals side by side (the grid verdict's "
+          f"tie rule): apart in {int(tails.apart.sum())}/{len(tails)} cells "
+          f"({tails.apart.mean():.1%})")
+
+
 def _label(row: pd.Series) -> str:
     team = "" if pd.isna(row.k) else f"-k{int(row.k)}-m{row.m}"
     return f"{row.scenario}{team} {row.solver} {row.preset} {row['mode']}"
@@ -159,7 +202,9 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{'one run after the other' if args.sequential else 'runs taking turns by job'}: "
           f"{time.perf_counter() - t0:.0f} s; load average {load:.2f} before, "
           f"{os.getloadavg()[0]:.2f} after, on {os.cpu_count()} cores ({time.strftime('%F %T')})")
-    return 0 if report(compare(first, second), args.need, args.rule) else 1
+    agree = report(compare(first, second), args.need, args.rule)
+    report_tails(tail_separations(first, second))
+    return 0 if agree else 1
 
 
 if __name__ == "__main__":

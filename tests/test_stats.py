@@ -125,3 +125,39 @@ def test_a_categorical_column_gets_the_design_of_its_text(n_sets: int) -> None:
     assert coded.lut is not None and plain.lut is None
     with pytest.raises(ValueError, match="no unit"):
         plain.units_of(pd.Series(["elsewhere-0001"]))
+
+
+def _paired(slower) -> tuple[pd.Series, pd.Series]:
+    """Two solvers' times on the same 40 problems (8 sets of 5), spread over a decade: 'b'
+    is `slower(t, hardest)` of 'a''s t, `hardest` True on a's slowest problem."""
+    times = 10e-6 * 10 ** np.random.default_rng(4).uniform(0, 1, 40)
+    index = [f"transport-k2-s{j // 5}-{j % 5:04d}" for j in range(40)]
+    b = [slower(t, t == times.max()) for t in times]
+    return pd.Series(times, index=index), pd.Series(b, index=index)
+
+
+def test_the_paired_difference_sees_what_two_intervals_side_by_side_do_not() -> None:
+    """b 2% slower than a on every problem: their p99.9 intervals, each alone, overlap; the
+    paired interval of the difference (one draw of sets for both) lies above 0. The near
+    miss: equal on the hardest problem (the one that makes a's p99.9), the paired interval
+    reaches exactly 0."""
+    a, b = _paired(lambda t, hardest: 1.02 * t)
+    (_, lo_a, hi_a), (_, lo_b, hi_b) = (
+        stats.cluster_interval(x, x.index.to_series(), "quantile", q=0.999) for x in (a, b))
+    assert lo_b <= hi_a and lo_a <= hi_b
+    point, lo, hi = stats.difference_interval(a, b, "quantile", 0.999)
+    assert 0 < lo <= point <= hi
+    point, lo, _ = stats.difference_interval(*_paired(lambda t, hardest: t if hardest else
+                                                      1.02 * t), "quantile", 0.999)
+    assert lo == 0.0
+    flipped = stats.difference_interval(b, a, "quantile", 0.999)
+    assert flipped[2] < 0  # b - a, not a - b
+
+
+def test_a_problem_twice_cannot_be_paired() -> None:
+    a = pd.Series([1.0, 2.0], index=["s-0001", "s-0001"])
+    with pytest.raises(ValueError, match="once per solver"):
+        stats.difference_interval(a, a.iloc[:1], "quantile", 0.999)
+    point, lo, hi = stats.difference_interval(a.iloc[:1], pd.Series([1.0], index=["t-0001"]),
+                                              "quantile", 0.999)
+    assert np.isnan([point, lo, hi]).all()

@@ -298,8 +298,6 @@ def difference_interval(a: pd.Series, b: pd.Series, kind: str, q: float = 0.5
     if not (a.index.is_unique and b.index.is_unique):
         raise ValueError("each problem must appear once per solver to pair two solvers.")
     common = a.index.intersection(b.index)
-    if common.empty:
-        return np.nan, np.nan, np.nan
     problems = pd.Series(common, index=common)
     d = design(problems)
     first, second = (Sample.of(x.loc[common], problems, d) for x in (a, b))

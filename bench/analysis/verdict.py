@@ -6,10 +6,8 @@ p99.9 with the p99.9's interval, and whether the cell delivers the preset's accu
 residuals of eq. 6 within the tolerance). A solver qualifies for a (family, k, period) when
 it meets the budget in at least `min_rate` of its calls and is accurate; the qualifying
 solvers are ranked by p99.9 (equal p99.9s by p50, then by name). The recommendation names the
-first solver for each range of k, at each period, with the solvers tied with it, which the
-calls measured do not tell apart (`firsts`): in the grid, whose solvers ran the same
-problems, those whose paired interval of the difference in p99.9 reaches 0; in the real-time
-cells, those whose p99.9 interval overlaps the first's.
+first solver for each range of k, at each period, with the solvers tied with it: those whose
+p99.9 interval overlaps the first's, which the calls measured do not tell apart (`firsts`).
 """
 
 from __future__ import annotations
@@ -24,9 +22,9 @@ import pandas as pd
 from bench.analysis import stats
 from bench.analysis.tables import cell, fmt, markdown_rows
 
-__all__ = ["CELL_COLUMNS", "PAIRED", "TIE", "VERDICT_COLUMNS", "firsts", "grid_cells",
-           "grid_markdown", "grid_verdict", "paired_with_first", "period_label", "recommendation",
-           "summary", "verdict_markdown", "verdict_table"]
+__all__ = ["CELL_COLUMNS", "TIE", "VERDICT_COLUMNS", "call_time", "firsts", "grid_cells",
+           "grid_markdown", "grid_verdict", "period_label", "recommendation", "summary",
+           "verdict_markdown", "verdict_table"]
 
 #: The columns of a per-cell summary (the input of `verdict_table`).
 CELL_COLUMNS = ("family", "k", "period_s", "solver", "n", "meet_rate", "p50_s", "p999_s",
@@ -121,27 +119,17 @@ def _unmet(table: pd.DataFrame) -> pd.DataFrame:
 
 #: Joins the names of the solvers tied for first place in a group.
 TIE = " ≈ "
-#: The verdict table's column, where known (the grid), of the lower end of the paired 95%
-#: interval of p99.9(solver) - p99.9(first of its group): at or below 0, a tie (`firsts`).
-PAIRED = "vs_first_lo_s"
 
 
 def firsts(table: pd.DataFrame) -> pd.DataFrame:
     """Per group (family, k, period_s) of the verdict table: its first place as one name,
-    `solver`, with the solvers tied with it, whose tails these calls do not tell apart: where
-    the table has the paired interval of the difference (PAIRED, the grid), a solver whose
-    interval reaches 0; elsewhere (the real-time cells, whose ticks are not paired) one whose
-    p99.9 interval reaches the first's (its lower end at or below the first's upper end). The
-    tied names are joined by TIE in rank order ('dualnet ≈ daqp'). Intervals not known: no
-    tie."""
+    `solver`. A solver whose p99.9 interval reaches the first's (its lower end at or below the
+    first's upper end) is tied with it: these calls do not tell their tails apart; the tied
+    names are joined by TIE in rank order ('dualnet ≈ daqp'). Intervals not known: no tie."""
     first = table[table["rank"] == 1].set_index(_GROUP)["p999_hi_s"].rename("_first_hi")
     ranked = table.join(first, on=_GROUP)
     lo = pd.to_numeric(ranked["p999_lo_s"], errors="coerce")
-    tie = lo <= ranked["_first_hi"]
-    if PAIRED in ranked:
-        paired = pd.to_numeric(ranked[PAIRED], errors="coerce")
-        tie = (paired <= 0).where(paired.notna(), tie)
-    tied = ranked[(ranked["rank"] == 1) | tie.astype(bool)].sort_values("rank")
+    tied = ranked[(ranked["rank"] == 1) | (lo <= ranked["_first_hi"])].sort_values("rank")
     names = tied.groupby(_GROUP, sort=False)["solver"].agg(lambda s: TIE.join(map(str, s)))
     return names.reset_index()
 
@@ -205,12 +193,8 @@ def verdict_markdown(table: pd.DataFrame, periods: Sequence[float] | None = None
     with the first `SHOWN` solvers (p99.9 [interval], the meet rate and n) and the count of
     the other qualifying ones."""
     min_rate = table.attrs.get("min_rate", 0.999)
-    paired = PAIRED in table and table[PAIRED].notna().any()
-    tie = ("whose paired 95% interval of the difference in p99.9 from the first's (the same "
-           "problem sets resampled for both) reaches 0" if paired else
-           "whose p99.9 interval overlaps the first's")
     lines = ["**Recommendation** (first-ranked solver per range of k, ≈ joining the solvers "
-             f"{tie}: these calls do not tell them apart; "
+             "whose p99.9 interval overlaps the first's: these calls do not tell them apart; "
              f"p99.9 latency within the budget in >= {fmt(100 * min_rate, 4)}% of calls at the "
              "preset's accuracy)", ""]
     safe = table.assign(solver=table["solver"].astype(str).map(cell),
@@ -255,7 +239,7 @@ def verdict_family(df: pd.DataFrame) -> pd.Series:
     return df["scenario"].astype(str).where(~random, "random m=" + df["m"].astype(str))
 
 
-def _call_time(df: pd.DataFrame) -> pd.Series:
+def call_time(df: pd.DataFrame) -> pd.Series:
     """The whole call's time where measured, else the timed region's."""
     call = pd.to_numeric(df["call_time"], errors="coerce")
     return call.where(call.notna(), pd.to_numeric(df["runtime"], errors="coerce"))
@@ -268,7 +252,7 @@ def grid_cells(df: pd.DataFrame, period_s: float, budget_frac: float = BUDGET_FR
     median and p99.9 over the problems with the p99.9's cluster-bootstrap interval
     (bench.analysis.stats: sets resampled whole), and `accurate` (success on at least
     `min_rate` of them). The rows of one preset and mode."""
-    frame = df.assign(family=verdict_family(df), call=_call_time(df))
+    frame = df.assign(family=verdict_family(df), call=call_time(df))
     budget = budget_frac * period_s
     rows = []
     for (family, k, solver), g in frame.groupby(["family", "k", "solver"], sort=True):
@@ -301,43 +285,13 @@ def grid_verdict(df: pd.DataFrame, periods: Sequence[float] = CONTROL_PERIODS_S,
     cells = grid_cells(df, periods[0], budget_frac, min_rate)
     every = pd.concat([grid_cells_at(df, cells, p, budget_frac) for p in periods],
                       ignore_index=True)
-    table = verdict_table(mark_subsets(every), min_rate)
-    table[PAIRED] = paired_with_first(table, df)
-    return table
-
-
-def paired_with_first(table: pd.DataFrame, df: pd.DataFrame) -> np.ndarray:
-    """Per row of a grid verdict table: the lower end of the paired interval of its p99.9 of
-    call time minus its group's first's (`stats.difference_interval`, over the problems both
-    ran); NaN for the first itself, and where a problem appears twice for either (no pairs:
-    the intervals' overlap decides)."""
-    frame = df.assign(family=verdict_family(df), call=_call_time(df))
-    calls = {key: g.set_index("problem")["call"]
-             for key, g in frame.groupby(["family", "k", "solver"], sort=False)}
-    first = table[table["rank"] == 1].set_index(_GROUP)["solver"]
-    out, done = np.full(len(table), np.nan), {}
-    for i, row in enumerate(table.itertuples(index=False)):
-        if row.rank == 1:
-            continue
-        pair = (row.family, row.k, _unmarked(first[row.family, row.k, row.period_s]),
-                _unmarked(row.solver))
-        if pair not in done:  # the periods share their calls
-            a, b = calls[pair[:3]], calls[(*pair[:2], pair[3])]
-            pairs = a.index.is_unique and b.index.is_unique  # else the overlap decides
-            done[pair] = stats.difference_interval(a, b, "quantile", 0.999)[1] if pairs \
-                else np.nan
-        out[i] = done[pair]
-    return out
-
-
-def _unmarked(solver: str) -> str:
-    return str(solver).removesuffix(SUBSET_MARK)
+    return verdict_table(mark_subsets(every), min_rate)
 
 
 def grid_cells_at(df: pd.DataFrame, cells: pd.DataFrame, period_s: float,
                   budget_frac: float = BUDGET_FRAC) -> pd.DataFrame:
     """`cells` judged at another period: only the meet rate changes (the tails do not)."""
-    frame = df.assign(family=verdict_family(df), call=_call_time(df))
+    frame = df.assign(family=verdict_family(df), call=call_time(df))
     meet = (frame["success"].astype(bool) & (frame["call"] <= budget_frac * period_s))
     rate = meet.groupby([frame["family"], frame["k"], frame["solver"]]).mean()
     keys = list(zip(cells["family"], cells["k"], cells["solver"], strict=True))
@@ -352,9 +306,7 @@ def grid_markdown(rows: pd.DataFrame, where: str) -> str:
              "the preset's tolerance and its whole call (call_time: each problem's median "
              f"over its calls) takes at most {fmt(BUDGET_FRAC)} of the control period. p50 "
              "and p99.9 over the problems of a cell (below 1000 problems the p99.9 is their "
-             "maximum) with the p99.9's 95% interval, problem sets resampled whole; ≈ "
-             "(tied) judged on the paired interval of the difference, the cells sharing "
-             "their problems. "
+             "maximum) with the p99.9's 95% interval, problem sets resampled whole. "
              f"{SUBSET_MARK}: run on a subset of the cell's problems. Per-tick tails in "
              "closed loop: `dualnet-bench realtime`.", "",
              verdict_markdown(grid_verdict(rows), periods=CONTROL_PERIODS_S[:1])]
