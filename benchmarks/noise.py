@@ -116,12 +116,12 @@ def tail_separations(first: pd.DataFrame, second: pd.DataFrame) -> pd.DataFrame:
     problems (`stats.difference_interval`) relative to run 1's p99.9, whether it leaves 0 out
     (`separated`), and whether the two runs' own p99.9 intervals are apart (`apart`, the grid
     verdict's rule): each the same solver told apart from itself."""
-    rows = []
-    for run in (first, second):
-        run["call"] = verdict.call_time(run)
-    two = {r: {key: g.set_index("problem")["call"]
-               for key, g in run.astype({"m": str}).groupby(CELL, dropna=False)}
-           for r, run in enumerate((first, second))}
+    def cells(run: pd.DataFrame) -> dict:
+        run = run.assign(call=verdict.call_time(run)).astype({"m": str})
+        return {key: g.set_index("problem")["call"]
+                for key, g in run.groupby(CELL, dropna=False)}
+
+    rows, two = [], [cells(first), cells(second)]
     for key, a in two[0].items():
         if key not in two[1]:
             continue
