@@ -127,8 +127,7 @@ def tail_separations(first: pd.DataFrame, second: pd.DataFrame) -> pd.DataFrame:
             continue
         b = two[1][key]
         point, lo, hi = stats.difference_interval(a, b, "quantile", 0.999)
-        base = float(np.quantile(a.to_numpy(dtype=float), 0.999))
-        (_, lo_a, hi_a), (_, lo_b, hi_b) = (
+        (base, lo_a, hi_a), (_, lo_b, hi_b) = (
             stats.cluster_interval(x, x.index.to_series(), "quantile", q=0.999) for x in (a, b))
         rows.append((*key, point / base, lo / base, hi / base, lo > 0 or hi < 0,
                      lo_a > hi_b or lo_b > hi_a))

@@ -305,7 +305,8 @@ def difference_interval(a: pd.Series, b: pd.Series, kind: str, q: float = 0.5
     def diff(c: np.ndarray) -> np.ndarray:
         return (weighted(second, c, kind, q) - weighted(first, c, kind, q))[None]
 
-    point = float(np.asarray(diff(np.ones(d.n_units))).ravel()[0])
+    ones = np.ones(d.n_units)
+    point = float(weighted(second, ones, kind, q) - weighted(first, ones, kind, q))
     lo, hi = interval(distribution(diff, d.n_units))
     return point, float(lo[0]), float(hi[0])
 
